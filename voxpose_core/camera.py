@@ -1,0 +1,151 @@
+"""A calibrated pinhole camera with OpenCV plumb_bob distortion.
+
+Conventions (docs/interfaces.md): world frame REP 103, optical frame z forward, x right, y down,
+``X_cam = R @ X_world + t``. Pixel coordinates have (0, 0) at the centre of the top-left pixel,
+as in OpenCV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Camera:
+    """One calibrated camera.
+
+    Parameters
+    ----------
+    name : str
+        ``[A-Za-z0-9_]+``, unique in a rig.
+    width, height : int
+        Image size in pixels.
+    K : ndarray of shape (3, 3)
+        Intrinsics.
+    D : ndarray of shape (5,)
+        plumb_bob distortion ``k1, k2, p1, p2, k3`` (zeros for none).
+    R : ndarray of shape (3, 3)
+        Rotation world -> optical.
+    t : ndarray of shape (3,)
+        Translation in metres, ``X_cam = R @ X_world + t``.
+    """
+
+    name: str
+    width: int
+    height: int
+    K: np.ndarray
+    D: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self):
+        self.width = int(self.width)
+        self.height = int(self.height)
+        self.K = np.asarray(self.K, dtype=np.float64).reshape(3, 3)
+        D = np.asarray(self.D, dtype=np.float64).ravel()
+        if D.size < 5:
+            D = np.concatenate([D, np.zeros(5 - D.size)])
+        self.D = D[:5]
+        self.R = np.asarray(self.R, dtype=np.float64).reshape(3, 3)
+        self.t = np.asarray(self.t, dtype=np.float64).reshape(3)
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def centre(self) -> np.ndarray:
+        """Camera centre in world coordinates, shape (3,)."""
+        return -self.R.T @ self.t
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.D != 0.0))
+
+    def world_to_camera(self, X: np.ndarray) -> np.ndarray:
+        """World points (..., 3) -> optical-frame points (..., 3)."""
+        X = np.asarray(X, dtype=np.float64)
+        return X @ self.R.T + self.t
+
+    def distort_normalized(self, x: np.ndarray, y: np.ndarray):
+        """Apply plumb_bob distortion to normalized image coordinates (same as OpenCV)."""
+        k1, k2, p1, p2, k3 = self.D
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return xd, yd
+
+    def project(self, X: np.ndarray, return_depth: bool = False):
+        """Project world points to pixels, lens distortion included.
+
+        Parameters
+        ----------
+        X : ndarray of shape (..., 3)
+            World points.
+        return_depth : bool
+            Also return the optical-frame depth z (points with z <= 0 are behind the camera;
+            their pixel coordinates are meaningless).
+
+        Returns
+        -------
+        uv : ndarray of shape (..., 2)
+        z : ndarray of shape (...), only if ``return_depth``.
+        """
+        Xc = self.world_to_camera(X)
+        z = Xc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = Xc[..., 0] / z
+            y = Xc[..., 1] / z
+        if self.has_distortion:
+            x, y = self.distort_normalized(x, y)
+        K = self.K
+        u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+        v = K[1, 1] * y + K[1, 2]
+        uv = np.stack([u, v], axis=-1)
+        return (uv, z) if return_depth else uv
+
+    def pixel_rays(self) -> np.ndarray:
+        """Unit ray directions (optical frame) through every pixel centre, distortion undone.
+
+        Returns
+        -------
+        rays : ndarray of shape (height, width, 3), float64
+        """
+        import cv2
+
+        v, u = np.mgrid[0:self.height, 0:self.width].astype(np.float64)
+        pts = np.stack([u.ravel(), v.ravel()], axis=-1).reshape(-1, 1, 2)
+        if self.has_distortion:
+            und = cv2.undistortPointsIter(
+                pts, self.K, self.D, None, None,
+                (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10),
+            ).reshape(-1, 2)
+        else:
+            Kinv = np.linalg.inv(self.K)
+            h = np.concatenate([pts.reshape(-1, 2), np.ones((pts.shape[0], 1))], axis=1)
+            und = (h @ Kinv.T)[:, :2]
+        d = np.concatenate([und, np.ones((und.shape[0], 1))], axis=1)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return d.reshape(self.height, self.width, 3)
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)):
+    """World -> optical rotation and translation of a camera at ``eye`` looking at ``target``.
+
+    Returns
+    -------
+    R : ndarray of shape (3, 3)
+    t : ndarray of shape (3,)
+    """
+    eye = np.asarray(eye, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    up = np.asarray(up, dtype=np.float64)
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:  # looking straight up or down
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])  # rows: optical axes in world coordinates
+    return R, -R @ eye
