@@ -104,6 +104,53 @@ class Camera:
         uv = np.stack([u, v], axis=-1)
         return (uv, z) if return_depth else uv
 
+    def undistort_normalized(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 8):
+        """Invert :meth:`distort_normalized`: distorted -> ideal normalized coordinates.
+
+        OpenCV's ``undistortPoints`` (a fixed-point iteration) gives the start; Newton steps on
+        the exact plumb_bob model then polish it, because the fixed-point iteration alone leaves
+        errors of a fraction of a pixel towards the corners of strongly distorted lenses (and
+        ``cv2.undistortPointsIter`` is gone from OpenCV 5).
+
+        Parameters
+        ----------
+        xd, yd : ndarray of shape (N,)
+            Distorted normalized coordinates.
+
+        Returns
+        -------
+        x, y : ndarray of shape (N,)
+        """
+        import cv2
+
+        xd = np.asarray(xd, dtype=np.float64).ravel()
+        yd = np.asarray(yd, dtype=np.float64).ravel()
+        if not self.has_distortion:
+            return xd.copy(), yd.copy()
+        pts = np.stack([xd, yd], axis=-1).reshape(-1, 1, 2)
+        start = cv2.undistortPoints(
+            pts, np.eye(3), self.D, R=None, P=None,
+            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12),
+        ).reshape(-1, 2)
+        x, y = start[:, 0].copy(), start[:, 1].copy()
+        k1, k2, p1, p2, k3 = self.D
+        for _ in range(iterations):
+            fx, fy = self.distort_normalized(x, y)
+            ex, ey = fx - xd, fy - yd
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+            a = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+            b = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+            c = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+            d = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+            det = a * d - b * c
+            ok = np.abs(det) > 1e-12
+            det = np.where(ok, det, 1.0)
+            x = x - np.where(ok, (d * ex - b * ey) / det, 0.0)
+            y = y - np.where(ok, (a * ey - c * ex) / det, 0.0)
+        return x, y
+
     def pixel_rays(self) -> np.ndarray:
         """Unit ray directions (optical frame) through every pixel centre, distortion undone.
 
@@ -111,20 +158,13 @@ class Camera:
         -------
         rays : ndarray of shape (height, width, 3), float64
         """
-        import cv2
-
         v, u = np.mgrid[0:self.height, 0:self.width].astype(np.float64)
-        pts = np.stack([u.ravel(), v.ravel()], axis=-1).reshape(-1, 1, 2)
-        if self.has_distortion:
-            und = cv2.undistortPointsIter(
-                pts, self.K, self.D, None, None,
-                (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10),
-            ).reshape(-1, 2)
-        else:
-            Kinv = np.linalg.inv(self.K)
-            h = np.concatenate([pts.reshape(-1, 2), np.ones((pts.shape[0], 1))], axis=1)
-            und = (h @ Kinv.T)[:, :2]
-        d = np.concatenate([und, np.ones((und.shape[0], 1))], axis=1)
+        K = self.K
+        # Invert the affine part exactly (skew included), then the lens.
+        yn = (v.ravel() - K[1, 2]) / K[1, 1]
+        xn = (u.ravel() - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+        x, y = self.undistort_normalized(xn, yn)
+        d = np.stack([x, y, np.ones_like(x)], axis=-1)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         return d.reshape(self.height, self.width, 3)
 
