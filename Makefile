@@ -5,7 +5,7 @@ STAMP := $(VENV)/.voxpose-installed
 
 .PHONY: demo test setup bench clean-venv
 
-$(STAMP): pyproject.toml scripts/bootstrap.sh
+$(STAMP): pyproject.toml scripts/bootstrap.sh scripts/build_msgs.sh $(wildcard msgs_schema/msg/*.msg)
 	bash scripts/bootstrap.sh $(VENV)
 
 setup: $(STAMP)

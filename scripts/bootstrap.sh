@@ -17,5 +17,9 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 "$venv/bin/python" -m pip install -q --upgrade pip
 "$venv/bin/python" -m pip install -q -e "$here[ros,test]"
+# The voxpose_msgs interface package (plain cmake + make into the venv).
+if [ -f "$here/msgs_schema/CMakeLists.txt" ]; then
+  bash "$here/scripts/build_msgs.sh" "$venv"
+fi
 touch "$venv/.voxpose-installed"
 echo "bootstrap: environment ready in $venv"
