@@ -1,0 +1,598 @@
+"""Shape from silhouette: voxel carving with per-rig lookup tables (Sun et al. 2006, section 4).
+
+A voxel is kept when its centre projects inside the silhouette of every camera (the visual
+hull), or, with ``min_views=k``, when at most ``n - k`` of the ``n`` cameras reject it, so that
+one bad silhouette cannot erase a limb.
+
+Speed comes from three things:
+
+* the projection of every voxel centre into every camera is computed once per rig and grid and
+  stored as a lookup table (LUT) of linear pixel indices, so a frame costs gathers only;
+* early rejection: the first camera tests the whole grid, each following camera tests only the
+  voxels that are still alive (a person fills ~10-20 % of the window, so the later cameras are
+  cheap);
+* ordering: cameras are tested in order of how much they rejected on the previous frame, so the
+  most selective view runs first on the full grid.
+
+:class:`AdaptiveCarver` adds the paper's adaptive resolution ``l = h / 60``: the subject height
+``h`` is measured from a first carve at 0.05 m over the capture volume, then each frame is carved
+at ``l`` in a fixed-size window that follows the subject.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+from scipy import ndimage
+
+from .camera import Camera
+from .errors import VoxposeError
+from .grid import VoxelGrid
+
+OUTSIDE_POLICIES = ("carve", "keep")
+
+# 26-connectivity: limbs carved at a coarse resolution often touch only along an edge or corner.
+_FULL_CONNECTIVITY = np.ones((3, 3, 3), dtype=bool)
+
+
+class SilhouetteError(VoxposeError, ValueError):
+    """Silhouettes that do not match the rig (count or size); the message names the camera."""
+
+
+# ------------------------------------------------------------------------------ pure numerics
+def lattice_centres(origin, voxel_size: float, shape) -> Sequence[np.ndarray]:
+    """World coordinates of the voxel centres along each axis.
+
+    Returns
+    -------
+    axes : tuple of 3 ndarrays of shapes (nx,), (ny,), (nz,)
+    """
+    origin = np.asarray(origin, dtype=np.float64).reshape(3)
+    return tuple(origin[a] + np.arange(int(n)) * float(voxel_size) for a, n in enumerate(shape))
+
+
+def projection_lut(camera: Camera, origin, voxel_size: float, shape,
+                   chunk: int = 1 << 20) -> np.ndarray:
+    """Linear pixel index of every voxel centre in one camera.
+
+    A voxel centre projecting to ``(u, v)`` falls in pixel ``(round(v), round(u))`` (pixel
+    centres are at integer coordinates); its index is ``row * width + col``.
+
+    Parameters
+    ----------
+    camera : Camera
+    origin : array_like of shape (3,)
+        World centre of voxel (0, 0, 0).
+    voxel_size : float
+    shape : tuple (nx, ny, nz)
+    chunk : int
+        Voxels projected at a time (bounds the float64 temporaries on large grids).
+
+    Returns
+    -------
+    lut : ndarray of shape (nx, ny, nz), int32
+        ``-1`` where the centre is behind the camera or outside the image.
+    """
+    shape = tuple(int(n) for n in shape)
+    xs, ys, zs = lattice_centres(origin, voxel_size, shape)
+    nyz = shape[1] * shape[2]
+    lut = np.empty(int(np.prod(shape)), dtype=np.int32)
+    # A chunk is a run of whole x-slabs, so the centres are built slab by slab without a meshgrid
+    # of the full grid.
+    yy, zz = np.meshgrid(ys, zs, indexing="ij")
+    slab = np.stack([np.zeros(nyz), yy.ravel(), zz.ravel()], axis=-1)
+    slabs_per_chunk = max(1, chunk // max(nyz, 1))
+    for i0 in range(0, shape[0], slabs_per_chunk):
+        i1 = min(shape[0], i0 + slabs_per_chunk)
+        pts = np.repeat(slab[None], i1 - i0, axis=0)
+        pts[..., 0] = xs[i0:i1, None]
+        uv, z = camera.project(pts.reshape(-1, 3), return_depth=True)
+        lut[i0 * nyz:i1 * nyz] = _pixel_index(uv, z, camera.width, camera.height)
+    return lut.reshape(shape)
+
+
+def _pixel_index(uv: np.ndarray, z: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(N, 2) pixel coordinates and (N,) depths -> (N,) int32 linear indices, -1 if not seen."""
+    with np.errstate(invalid="ignore"):
+        col = np.floor(uv[:, 0] + 0.5)
+        row = np.floor(uv[:, 1] + 0.5)
+        seen = (z > 0) & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    idx = np.full(z.shape, -1, dtype=np.int32)
+    idx[seen] = (row[seen] * width + col[seen]).astype(np.int32)
+    return idx
+
+
+def extended_silhouette(silhouette: np.ndarray, outside_value: int) -> np.ndarray:
+    """Flatten a silhouette and append one sentinel pixel read by LUT entries of -1.
+
+    Python's negative indexing makes ``flat[-1]`` the sentinel, so "outside the image" needs no
+    separate mask: the policy is just the sentinel's value (0 carves, 1 keeps).
+
+    Returns
+    -------
+    flat : ndarray of shape (H * W + 1,), uint8
+    """
+    flat = np.empty(silhouette.size + 1, dtype=np.uint8)
+    np.not_equal(silhouette.reshape(-1), 0, out=flat[:-1].view(bool))
+    flat[-1] = outside_value
+    return flat
+
+
+def carve_flat(flat_sils: Sequence[np.ndarray], flat_luts: Sequence[np.ndarray],
+               order: Sequence[int], max_rejections: int = 0,
+               first_pixels: np.ndarray | None = None, first_ids=None):
+    """Early-rejection carving on flattened LUTs.
+
+    Parameters
+    ----------
+    flat_sils : list of ndarray (H_c * W_c + 1,), uint8
+        From :func:`extended_silhouette`, in camera order.
+    flat_luts : list of ndarray (N,), int32
+        Per camera, linear pixel index of every voxel of the (flattened) grid.
+    order : sequence of int
+        Cameras in the order they are tested.
+    max_rejections : int
+        ``n - k``: a voxel survives while at most this many cameras have rejected it.
+    first_pixels : ndarray of int32, any shape (M0 elements), optional
+        The first camera's LUT over the voxels to test (e.g. a strided window slice of a volume
+        LUT). Default: ``flat_luts[order[0]]``, all N voxels.
+    first_ids : callable, optional
+        Maps positions in ``first_pixels.ravel()`` to indices into ``flat_luts`` (default:
+        identity).
+
+    Returns
+    -------
+    survivors : ndarray (M,), intp
+        Positions (in the first camera's tested set) of the kept voxels, ascending.
+    rejected : ndarray (n_cameras,), int
+        How many voxels each camera rejected (for the ordering heuristic).
+    tested : ndarray (n_cameras,), int
+        How many voxels each camera tested.
+    """
+    n = len(flat_luts)
+    rejected = np.zeros(n, dtype=np.int64)
+    tested = np.zeros(n, dtype=np.int64)
+    first = order[0]
+    pix = flat_luts[first] if first_pixels is None else first_pixels
+    ok = np.take(flat_sils[first], pix).reshape(-1)
+    tested[first] = ok.size
+    if max_rejections == 0:
+        pos = np.flatnonzero(ok)
+        strikes = None
+        rejected[first] = ok.size - pos.size
+    else:
+        # no voxel can be rejected by one camera alone: all stay, with a strike count
+        pos = np.arange(ok.size)
+        strikes = 1 - ok
+        rejected[first] = int(np.count_nonzero(strikes))
+    ids = pos if first_ids is None else first_ids(pos)
+    for c in order[1:]:
+        if pos.size == 0:
+            break
+        ok = np.take(flat_sils[c], np.take(flat_luts[c], ids))
+        tested[c] = ok.size
+        if strikes is None:
+            keep = np.flatnonzero(ok)
+            rejected[c] = ok.size - keep.size
+        else:
+            rejected[c] = ok.size - int(np.count_nonzero(ok))
+            strikes += 1 - ok
+            keep = np.flatnonzero(strikes <= max_rejections)
+            strikes = strikes[keep]
+        pos = pos[keep]
+        ids = ids[keep]
+    return pos, rejected, tested
+
+
+def largest_component(occupancy: np.ndarray) -> np.ndarray:
+    """The largest 26-connected component of an occupancy grid.
+
+    Parameters
+    ----------
+    occupancy : ndarray (nx, ny, nz), bool
+
+    Returns
+    -------
+    mask : ndarray (nx, ny, nz), bool (all False for an empty grid)
+    """
+    labels, count = ndimage.label(occupancy, structure=_FULL_CONNECTIVITY)
+    if count == 0:
+        return np.zeros_like(occupancy, dtype=bool)
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    return labels == int(np.argmax(sizes))
+
+
+def component_extent(mask: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Edge-to-edge extent (metres) of the occupied voxels along x, y, z.
+
+    Returns
+    -------
+    extent : ndarray (3,) float, zeros for an empty mask
+    """
+    idx = np.argwhere(mask)
+    if idx.size == 0:
+        return np.zeros(3)
+    return (idx.max(axis=0) - idx.min(axis=0) + 1) * float(voxel_size)
+
+
+# ------------------------------------------------------------------------------ carvers
+def _check_policy(outside: str, min_views, n_cameras: int) -> int:
+    """Validate the options; return ``max_rejections = n - k``."""
+    if outside not in OUTSIDE_POLICIES:
+        raise ValueError(f"outside must be one of {OUTSIDE_POLICIES}, got {outside!r}")
+    if n_cameras == 0:
+        raise ValueError("a carver needs at least one camera")
+    k = n_cameras if min_views is None else int(min_views)
+    if not 1 <= k <= n_cameras:
+        raise ValueError(f"min_views must be in 1..{n_cameras}, got {min_views}")
+    return n_cameras - k
+
+
+def check_silhouettes(cameras: Sequence[Camera], silhouettes) -> list:
+    """Validate silhouettes against the rig; return them as a list of 2-D arrays.
+
+    Raises
+    ------
+    SilhouetteError
+        Wrong count, or a silhouette whose size is not the camera's ``(height, width)``.
+    """
+    sils = list(silhouettes)
+    if len(sils) != len(cameras):
+        raise SilhouetteError(
+            f"got {len(sils)} silhouettes for a rig of {len(cameras)} cameras "
+            f"({', '.join(c.name for c in cameras)})")
+    out = []
+    for cam, s in zip(cameras, sils):
+        s = np.asarray(s)
+        if s.ndim == 3 and s.shape[2] == 1:
+            s = s[..., 0]
+        if s.shape != (cam.height, cam.width):
+            raise SilhouetteError(
+                f"camera {cam.name}: silhouette is {s.shape[1] if s.ndim > 1 else '?'}x"
+                f"{s.shape[0]} (shape {s.shape}), the camera is {cam.width}x{cam.height}")
+        out.append(s)
+    return out
+
+
+class _OrderedCameras:
+    """Camera test order from an exponential average of each camera's rejection rate."""
+
+    def __init__(self, n: int, decay: float = 0.5):
+        self.rate = np.zeros(n)
+        self.decay = decay
+
+    def order(self) -> list:
+        # stable sort: ties keep the rig order, so the first frame is deterministic
+        return list(np.argsort(-self.rate, kind="stable"))
+
+    def update(self, rejected: np.ndarray, tested: np.ndarray):
+        m = tested > 0
+        self.rate[m] = self.decay * self.rate[m] + (1 - self.decay) * rejected[m] / tested[m]
+
+
+class Carver:
+    """Carve a fixed grid from one rig's silhouettes.
+
+    Parameters
+    ----------
+    cameras : iterable of Camera
+        The rig, in the order the silhouettes will be given.
+    origin : array_like (3,)
+        World centre of voxel (0, 0, 0).
+    voxel_size : float
+        Edge length l in metres.
+    shape : tuple (nx, ny, nz)
+    outside : {"carve", "keep"}
+        A voxel whose centre is outside a camera's image (or behind it): ``"carve"`` counts it
+        as rejected by that camera, ``"keep"`` as accepted (the camera has no say).
+    min_views : int, optional
+        k of k-of-n: a voxel survives when at most ``n - k`` cameras reject it. Default ``n``
+        (the plain intersection of the silhouette cones).
+
+    Attributes
+    ----------
+    luts : list of ndarray (nx, ny, nz), int32
+        Per camera, linear pixel index of each voxel centre, -1 outside the image or behind.
+    """
+
+    def __init__(self, cameras: Iterable[Camera], origin, voxel_size: float, shape,
+                 outside: str = "carve", min_views: int | None = None):
+        self.cameras = list(cameras)
+        self.outside = outside
+        self.max_rejections = _check_policy(outside, min_views, len(self.cameras))
+        self.min_views = len(self.cameras) - self.max_rejections
+        self.origin = np.asarray(origin, dtype=np.float64).reshape(3)
+        self.voxel_size = float(voxel_size)
+        self.shape = tuple(int(n) for n in shape)
+        self.luts = [projection_lut(c, self.origin, self.voxel_size, self.shape)
+                     for c in self.cameras]
+        self._flat_luts = [lut.reshape(-1) for lut in self.luts]
+        self._order = _OrderedCameras(len(self.cameras))
+
+    @property
+    def outside_value(self) -> int:
+        return 1 if self.outside == "keep" else 0
+
+    def carve_indices(self, silhouettes) -> np.ndarray:
+        """Flat (C-order) indices of the surviving voxels, ascending, shape (M,)."""
+        sils = check_silhouettes(self.cameras, silhouettes)
+        flat = [extended_silhouette(s, self.outside_value) for s in sils]
+        surv, rej, tested = carve_flat(flat, self._flat_luts, self._order.order(),
+                                       self.max_rejections)
+        self._order.update(rej, tested)
+        return surv
+
+    def carve(self, silhouettes) -> VoxelGrid:
+        """Carve one synchronized frame.
+
+        Parameters
+        ----------
+        silhouettes : list of ndarray (H_c, W_c), uint8
+            In camera order; non-zero = person.
+
+        Returns
+        -------
+        VoxelGrid
+        """
+        occ = np.zeros(int(np.prod(self.shape)), dtype=bool)
+        occ[self.carve_indices(silhouettes)] = True
+        return VoxelGrid(self.origin, self.voxel_size, occ.reshape(self.shape))
+
+
+def bounds_grid(bounds, voxel_size: float):
+    """The lattice covering an axis-aligned box.
+
+    Parameters
+    ----------
+    bounds : array_like (2, 3)
+        ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` in metres.
+
+    Returns
+    -------
+    origin : ndarray (3,)
+        Centre of voxel (0, 0, 0) (half a voxel inside the lower corner).
+    shape : tuple (nx, ny, nz)
+    """
+    b = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+    if np.any(b[1] <= b[0]):
+        raise ValueError(f"capture bounds must have max > min on every axis, got {b.tolist()}")
+    shape = tuple(int(n) for n in np.maximum(1, np.ceil((b[1] - b[0]) / voxel_size - 1e-9)))
+    return b[0] + 0.5 * voxel_size, shape
+
+
+class AdaptiveCarver:
+    """The paper's adaptive resolution: ``l = h / divisions`` and a window that follows the subject.
+
+    On the first frame (and whenever the subject is lost) the whole capture volume is carved at
+    ``coarse_size``; the largest connected component gives the subject's position and, on the
+    very first frame, its height ``h`` (z-extent). From then on each frame is carved at
+    ``l = h / divisions`` in a fixed-size window centred on the previous frame's blob. The fine
+    LUTs are computed once over the whole capture volume and sliced per frame, when they fit in
+    ``max_lut_bytes``; otherwise the window's LUTs are computed when the window moves.
+
+    Parameters
+    ----------
+    cameras : iterable of Camera
+    capture_bounds : array_like (2, 3)
+        ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]``, metres.
+    coarse_size : float
+        Voxel size of the acquisition carve (the paper: 0.05 m).
+    divisions : float
+        ``l = h / divisions`` (the paper: 60).
+    window_heights : tuple of 3 float
+        Window size in units of ``h``; the default fits a person with arms and legs out plus a
+        frame's motion.
+    outside, min_views :
+        As :class:`Carver`.
+    refine_height : bool
+        Re-measure ``h`` once on a first-frame carve at ``l`` (quantization of the 0.05 m carve
+        is up to +-3 % of ``h``; this brings it to the fine voxel size).
+    min_voxels_fraction : float
+        The subject is lost when a fine carve keeps fewer than this fraction of the voxels of the
+        first fine carve; the frame is then re-acquired coarsely.
+    max_lut_bytes : int
+        Budget for the precomputed fine LUTs over the capture volume.
+
+    Attributes
+    ----------
+    height_ : float or None
+        Measured subject height h (metres).
+    voxel_size_ : float or None
+        l = h / divisions.
+    """
+
+    def __init__(self, cameras: Iterable[Camera], capture_bounds, coarse_size: float = 0.05,
+                 divisions: float = 60, window_heights=(1.25, 1.25, 1.3), outside: str = "carve",
+                 min_views: int | None = None, refine_height: bool = True,
+                 min_voxels_fraction: float = 0.2, max_lut_bytes: int = 512 << 20):
+        self.cameras = list(cameras)
+        self.capture_bounds = np.asarray(capture_bounds, dtype=np.float64).reshape(2, 3)
+        self.coarse_size = float(coarse_size)
+        self.divisions = float(divisions)
+        self.window_heights = np.asarray(window_heights, dtype=np.float64).reshape(3)
+        self.outside = outside
+        self.min_views = min_views
+        self.max_rejections = _check_policy(outside, min_views, len(self.cameras))
+        self.refine_height = bool(refine_height)
+        self.min_voxels_fraction = float(min_voxels_fraction)
+        self.max_lut_bytes = int(max_lut_bytes)
+        o, s = bounds_grid(self.capture_bounds, self.coarse_size)
+        self.coarse = Carver(self.cameras, o, self.coarse_size, s, outside, min_views)
+        self.height_ = None
+        self.voxel_size_ = None
+        self.reacquisitions_ = 0
+        self._centre = None
+        self._ref_count = None
+        self._order = _OrderedCameras(len(self.cameras))
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_fine(self, height: float):
+        """Fix h, l, the window shape and the fine LUTs (precomputed over the volume if they fit)."""
+        self.height_ = float(height)
+        self.voxel_size_ = self.height_ / self.divisions
+        l = self.voxel_size_
+        self.fine_origin, self.fine_shape = bounds_grid(self.capture_bounds, l)
+        self.window_shape = tuple(int(n) for n in np.ceil(self.window_heights * self.divisions))
+        n_vox = int(np.prod(self.fine_shape))
+        if n_vox * 4 * len(self.cameras) <= self.max_lut_bytes:
+            self._volume_luts = [projection_lut(c, self.fine_origin, l, self.fine_shape)
+                                 for c in self.cameras]
+        else:
+            self._volume_luts = None
+        # window flat position -> offset in the volume's flat index, for any window corner
+        w = np.indices(self.window_shape).reshape(3, -1)
+        strides = np.array([self.fine_shape[1] * self.fine_shape[2], self.fine_shape[2], 1])
+        self._window_rel = (strides @ w).astype(np.intp)
+        self._window_cache = (None, None)
+
+    def _window_corner(self, centre) -> np.ndarray:
+        """Lattice index of the window's first voxel for a window centred at ``centre`` (world).
+
+        The window is kept inside the capture volume when it fits (so its LUTs are slices of the
+        precomputed ones); a window larger than the volume is centred and projected on demand.
+        """
+        ws = np.asarray(self.window_shape)
+        corner = np.round((np.asarray(centre) - self.fine_origin) / self.voxel_size_
+                          - (ws - 1) / 2.0).astype(int)
+        room = np.asarray(self.fine_shape) - ws
+        return np.where(room >= 0, np.clip(corner, 0, np.maximum(room, 0)), corner)
+
+    def _window_luts(self, corner):
+        """LUT access for the window whose first voxel is at lattice index ``corner``.
+
+        Returns
+        -------
+        flat_luts : list of ndarray (N,), int32
+            Per camera, LUTs that ``ids`` index.
+        first : list of ndarray (wx, wy, wz), int32
+            Per camera, the LUT over the window (a strided view when sliced from the volume).
+        first_ids : callable or None
+            Window flat positions -> indices into ``flat_luts``.
+        """
+        corner = np.asarray(corner, dtype=int)
+        key, cached = self._window_cache
+        if key is not None and np.array_equal(key, corner):
+            return cached
+        ws = np.asarray(self.window_shape)
+        inside = np.all(corner >= 0) and np.all(corner + ws <= np.asarray(self.fine_shape))
+        if self._volume_luts is not None and inside:
+            sl = tuple(slice(a, a + n) for a, n in zip(corner, ws))
+            first = [v[sl] for v in self._volume_luts]  # views, no copy
+            flat_luts = [v.reshape(-1) for v in self._volume_luts]
+            offset = int(np.ravel_multi_index(tuple(corner), self.fine_shape))
+            rel = self._window_rel
+
+            def first_ids(pos, offset=offset, rel=rel):
+                return np.take(rel, pos) + offset
+        else:
+            # the window pokes out of the volume (or the volume LUTs did not fit): project it
+            origin = self.fine_origin + corner * self.voxel_size_
+            first = [projection_lut(c, origin, self.voxel_size_, self.window_shape)
+                     for c in self.cameras]
+            flat_luts = [f.reshape(-1) for f in first]
+            first_ids = None
+        cached = (flat_luts, first, first_ids)
+        self._window_cache = (corner.copy(), cached)
+        return cached
+
+    # ------------------------------------------------------------------ per frame
+    def _acquire(self, sils) -> np.ndarray | None:
+        """Coarse carve of the whole volume; the largest blob, or None when there is none."""
+        grid = self.coarse.carve(sils)
+        blob = largest_component(grid.occupancy)
+        if not blob.any():
+            return None
+        if self.height_ is None:
+            self._setup_fine(component_extent(blob, self.coarse_size)[2])
+        idx = np.argwhere(blob)
+        # centre of the blob's bounding box: with arms or legs out the box, not the mass, is
+        # what the window must contain
+        return self.coarse.origin + 0.5 * (idx.min(0) + idx.max(0)) * self.coarse_size
+
+    def _fine(self, sils, centre):
+        """Carve the window around ``centre``; return (grid, surviving flat indices)."""
+        corner = self._window_corner(centre)
+        flat_luts, first, first_ids = self._window_luts(corner)
+        flat = [extended_silhouette(s, 1 if self.outside == "keep" else 0) for s in sils]
+        order = self._order.order()
+        surv, rej, tested = carve_flat(flat, flat_luts, order, self.max_rejections,
+                                       first_pixels=first[order[0]], first_ids=first_ids)
+        self._order.update(rej, tested)
+        occ = np.zeros(int(np.prod(self.window_shape)), dtype=bool)
+        occ[surv] = True
+        origin = self.fine_origin + corner * self.voxel_size_
+        return VoxelGrid(origin, self.voxel_size_, occ.reshape(self.window_shape)), surv
+
+    def carve(self, silhouettes) -> VoxelGrid:
+        """Carve one frame at ``l = h / divisions`` in the window that follows the subject.
+
+        Returns
+        -------
+        VoxelGrid
+            The window (shape ``window_shape``); an empty coarse grid of the capture volume
+            when no subject is found.
+        """
+        sils = check_silhouettes(self.cameras, silhouettes)
+        if self._centre is None:
+            self._centre = self._acquire(sils)
+            if self._centre is None:
+                return VoxelGrid(self.coarse.origin, self.coarse_size,
+                                 np.zeros(self.coarse.shape, dtype=bool))
+            if self.refine_height and self._ref_count is None:
+                grid, _ = self._fine(sils, self._centre)
+                blob = largest_component(grid.occupancy)
+                h = component_extent(blob, self.voxel_size_)[2]
+                if h > 0:
+                    self._setup_fine(h)
+        grid, surv = self._fine(sils, self._centre)
+        if self._ref_count is None:
+            self._ref_count = max(1, surv.size)
+        if surv.size < self.min_voxels_fraction * self._ref_count:
+            # lost (left the window, or occluded): re-acquire coarsely and carve again
+            self.reacquisitions_ += 1
+            centre = self._acquire(sils)
+            if centre is None:
+                self._centre = None
+                return grid
+            self._centre = centre
+            grid, surv = self._fine(sils, centre)
+        self._centre = self._next_centre(grid, surv)
+        return grid
+
+    def _next_centre(self, grid: VoxelGrid, surv: np.ndarray) -> np.ndarray:
+        """Window centre for the next frame: the middle of the occupied voxels' bounding box.
+
+        A bounding box over all survivors (not the largest component) keeps this O(M); the
+        box uses the 1st/99th percentiles so that a few stray voxels do not drag the window.
+        """
+        if surv.size == 0:
+            return self._centre
+        ijk = np.stack(np.unravel_index(surv, grid.shape), axis=-1)
+        lo, hi = np.percentile(ijk, [1, 99], axis=0)
+        return grid.origin + 0.5 * (lo + hi) * grid.voxel_size
+
+    def reset(self, keep_height: bool = True):
+        """Forget the subject's position (and, unless ``keep_height``, its height)."""
+        self._centre = None
+        if not keep_height:
+            self.height_ = None
+            self.voxel_size_ = None
+            self._ref_count = None
+
+
+def carve_frames(carver, silhouette_iter: Iterable) -> Iterator[VoxelGrid]:
+    """Carve a stream of synchronized frames.
+
+    Parameters
+    ----------
+    carver : Carver or AdaptiveCarver
+    silhouette_iter : iterable of list of ndarray (H_c, W_c), uint8
+
+    Yields
+    ------
+    VoxelGrid, one per frame
+    """
+    for sils in silhouette_iter:
+        yield carver.carve(sils)
