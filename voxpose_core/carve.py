@@ -87,7 +87,8 @@ def projection_lut(camera: Camera, origin, voxel_size: float, shape,
         i1 = min(shape[0], i0 + slabs_per_chunk)
         pts = np.repeat(slab[None], i1 - i0, axis=0)
         pts[..., 0] = xs[i0:i1, None]
-        uv, z = camera.project(pts.reshape(-1, 3), return_depth=True)
+        with np.errstate(all="ignore"):  # centres on the camera plane give inf, marked -1
+            uv, z = camera.project(pts.reshape(-1, 3), return_depth=True)
         lut[i0 * nyz:i1 * nyz] = _pixel_index(uv, z, camera.width, camera.height)
     return lut.reshape(shape)
 
