@@ -81,7 +81,8 @@ def test_lut_matches_projection_and_marks_unseen():
     lut = projection_lut(cam, origin, l, shape, chunk=500)  # small chunks exercise the slabbing
     assert lut.dtype == np.int32 and lut.shape == shape
     X = origin + np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1) * l
-    uv, z = cam.project(X, return_depth=True)
+    with np.errstate(all="ignore"):  # some centres lie on the camera plane
+        uv, z = cam.project(X, return_depth=True)
     col, row = np.floor(uv[..., 0] + 0.5), np.floor(uv[..., 1] + 0.5)
     seen = (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
     assert np.all((lut >= 0) == seen)
