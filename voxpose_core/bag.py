@@ -619,8 +619,14 @@ class BagReader:
             raise BagError(f"{where}: unknown schema: {schema.name!r} has encoding "
                            f"{schema.encoding!r}, expected {SCHEMA_ENCODING!r}")
         try:
-            decoders = generate_dynamic(schema.name, bytes(schema.data).decode("utf-8"))
-            return decoders[schema.name]
+            text = bytes(schema.data).decode("utf-8")
+            missing = msgdefs.undefined_types(text, schema.name)
+            if missing:
+                raise BagError(f"{where}: unknown schema: the definition of {schema.name!r} "
+                               f"lacks {', '.join(missing)}")
+            return generate_dynamic(schema.name, text)[schema.name]
+        except BagError:
+            raise
         except Exception as e:
             raise BagError(f"{where}: unknown schema: cannot parse the definition of "
                            f"{schema.name!r}: {e or type(e).__name__}") from None

@@ -104,3 +104,39 @@ def full_definition(type_name: str) -> str:
         return out
 
     return append(type_name, 50)
+
+
+def _short(type_name: str) -> str:
+    """``pkg/msg/Type`` or ``pkg/Type`` -> ``pkg/Type`` (for comparing names)."""
+    pkg, name = _split_type(type_name)
+    return f"{pkg}/{name}"
+
+
+def undefined_types(full_text: str, type_name: str) -> list[str]:
+    """Field types used but not defined in a complete ros2msg text (empty when it is whole).
+
+    A decoder built from an incomplete text fails only on the first message; this check lets
+    a reader refuse the schema up front.
+    """
+    sections = full_text.split("\n" + DELIMITER)
+    defined = {_short(type_name): sections[0]}
+    for sec in sections[1:]:
+        head, _, body = sec.partition("\n")
+        if not head.startswith("MSG: "):
+            return [f"(section {head!r})"]
+        defined[_short(head[5:].strip())] = body
+    missing = set()
+    for name, body in defined.items():
+        pkg = name.split("/")[0]
+        for dep in dependencies(body, pkg):
+            try:
+                short = _short(dep)
+            except BagError:
+                missing.add(dep)
+                continue
+            if short in defined:
+                continue
+            if short == f"{pkg}/Header" and "std_msgs/Header" in defined:
+                continue  # the legacy unqualified Header means std_msgs/Header
+            missing.add(dep)
+    return sorted(missing)
