@@ -74,6 +74,16 @@ def six_rig():
     return ring(6, W=640, H=480, f=600.0)
 
 
+_HULLS = {}
+
+
+def ellipsoid_hull(cams, key):
+    """(grid, carved) of the test ellipsoid at l = 1 cm, rendered and carved once per rig."""
+    if key not in _HULLS:
+        _HULLS[key] = Carver(cams, *ellipsoid_grid()).carve(render(cams, [CENTRE], [A_ELL]))
+    return _HULLS[key]
+
+
 # ----------------------------------------------------------------------------- LUTs
 def test_lut_matches_projection_and_marks_unseen():
     cam = make_camera("c", (3.0, 0.0, 1.0), D=[-0.2, 0.05, 0.001, -0.001, 0.0])
@@ -142,16 +152,14 @@ def test_silhouette_validation_names_the_camera():
 # ----------------------------------------------------------------------------- visual hull
 def test_many_views_carve_the_ellipsoid_volume(many_rig):
     """20 views: visual hull volume within 2 % of 4/3 pi abc (measured 1.0001 at l = 1 cm)."""
-    sils = render(many_rig, [CENTRE], [A_ELL])
-    grid = Carver(many_rig, *ellipsoid_grid()).carve(sils)
+    grid = ellipsoid_hull(many_rig, "many")
     ratio = grid.volume / V_TRUE
     assert abs(ratio - 1.0) < 0.02, ratio
 
 
 def test_six_views_give_a_larger_hull(six_rig):
     """6 views on a ring: the hull is bigger than the object (measured +6.5 % at l = 1 cm)."""
-    sils = render(six_rig, [CENTRE], [A_ELL])
-    grid = Carver(six_rig, *ellipsoid_grid()).carve(sils)
+    grid = ellipsoid_hull(six_rig, "six")
     ratio = grid.volume / V_TRUE
     assert 1.02 < ratio < 1.12, ratio
 
@@ -164,9 +172,7 @@ def test_visual_hull_contains_the_object(rig_name, request):
     a boundary pixel whose centre ray misses the object; measured, every lost voxel had
     q = (x-c)'A(x-c) >= 0.977. Deeper voxels (q <= 0.95) are never lost.
     """
-    cams = request.getfixturevalue(rig_name)
-    sils = render(cams, [CENTRE], [A_ELL])
-    grid = Carver(cams, *ellipsoid_grid()).carve(sils)
+    grid = ellipsoid_hull(request.getfixturevalue(rig_name), rig_name[:-4])
     q = ellipsoid_q(grid.centres(), CENTRE, A_ELL)
     assert np.all(grid.occupancy[q <= 0.95])
     lost = (q <= 1.0) & ~grid.occupancy
