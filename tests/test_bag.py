@@ -540,3 +540,36 @@ def test_undefined_types():
     text = msgdefs.full_definition(msgdefs.IMAGE)
     cut = text.split("\n" + "=" * 80 + "\nMSG: builtin_interfaces/Time")[0]
     assert msgdefs.undefined_types(cut, msgdefs.IMAGE) == ["builtin_interfaces/Time"]
+
+
+def test_damaged_chunk_is_an_error(tmp_path):
+    full = tmp_path / "ok.mcap"
+    write_contract_bag(full, chunk_size=20_000, frames=2)
+    from mcap.reader import SeekingReader
+
+    with open(full, "rb") as f:
+        ci = min(SeekingReader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    data = bytearray(full.read_bytes())
+    data[ci.chunk_start_offset + ci.chunk_length // 2] ^= 0xFF  # inside the compressed data
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(BagError, match=r"flipped\.mcap"):
+        list(BagReader(bad).messages())
+
+
+def test_generic_write_takes_numpy_fields(tmp_path):
+    p = tmp_path / "generic.mcap"
+    cam = make_camera(0, "cam0")
+    msg = camera_info_msg(3, cam)
+    msg["k"] = cam.K.ravel()  # an ndarray instead of a list
+    msg["binning_x"] = np.uint32(2)
+    with BagWriter(p) as bag:
+        bag.add_rig("format: voxpose-rig/1\n")
+        bag.write("/info", msgdefs.CAMERA_INFO, msg, 3)
+        bag.write(names.silhouette_topic("c"), msgdefs.IMAGE,
+                  {**_image_msg(), "data": np.arange(24, dtype=np.uint8)}, 3)
+    out = {t: m for t, _, m in BagReader(p).messages()}
+    np.testing.assert_array_equal(out["/info"].k, cam.K.ravel())
+    assert out["/info"].binning_x == 2
+    (fr,) = BagReader(p).frames()
+    np.testing.assert_array_equal(fr.silhouettes["c"].ravel(), np.arange(24))

@@ -120,6 +120,23 @@ def camera_info_msg(stamp_ns: int, camera) -> dict:
     }
 
 
+def plain_fields(value):
+    """Numpy values in a field dict -> what the CDR encoder takes.
+
+    ``uint8`` arrays become ``bytes`` (the one-copy path for ``uint8[]``), other arrays and
+    numpy scalars Python lists and numbers; dicts, lists and tuples are converted within.
+    """
+    if isinstance(value, np.ndarray):
+        return value.tobytes() if value.dtype == np.uint8 else value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: plain_fields(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain_fields(v) for v in value]
+    return value
+
+
 def _compression(name):
     from mcap.writer import CompressionType
 
@@ -257,7 +274,7 @@ class BagWriter:
             ``pkg/msg/Type``; its definition is the bundled one unless ``definition`` (a full
             ros2msg text) is given.
         msg : dict
-            Field values; arrays of numbers as lists, ``uint8[]`` as ``bytes``.
+            Field values; arrays as lists or numpy arrays, ``uint8[]`` best as ``bytes``.
         stamp_ns : int
             Default log and publish time.
         """
@@ -265,7 +282,7 @@ class BagWriter:
             raise BagError(f"{self.path}: bag writer is closed")
         channel_id = self._channel(topic, type_name, definition)
         try:
-            data = self._encoders[type_name](msg)
+            data = self._encoders[type_name](plain_fields(msg))
         except Exception as e:
             raise BagError(f"{self.path}: topic {topic}: cannot encode {type_name}: {e}") from None
         log_time = int(stamp_ns if log_time_ns is None else log_time_ns)
@@ -697,7 +714,7 @@ class BagReader:
             return
         try:
             with open(self.path, "rb") as f:
-                reader = SeekingReader(f)
+                reader = SeekingReader(f, validate_crcs=True)  # damage is an error, not data
                 for _schema, ch, rec in reader.iter_messages(
                         topics=None if wanted is None else sorted(wanted), log_time_order=True):
                     yield ch, rec
