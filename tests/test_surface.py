@@ -1,0 +1,88 @@
+"""Surface voxels (an empty 6-neighbour) and basis voxels (deterministic down-sampling)."""
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra.numpy import arrays
+from scipy import ndimage
+
+from voxpose_core.surface import basis_voxels, surface_mask, surface_voxels
+
+
+def ellipsoid_occupancy(abc=(12, 8, 30), pad=2):
+    abc = np.asarray(abc, dtype=float)
+    shape = tuple(int(n) for n in 2 * abc + 2 * pad + 1)
+    ijk = np.indices(shape).transpose(1, 2, 3, 0) - (np.asarray(shape) - 1) / 2
+    return np.sum((ijk / abc) ** 2, axis=-1) <= 1.0
+
+
+def body_occupancy():
+    """A crude person at about l = h/60: torso, head, two legs, one arm out."""
+    occ = np.zeros((40, 60, 64), dtype=bool)
+    ijk = np.indices(occ.shape).transpose(1, 2, 3, 0).astype(float)
+    for c, s in [((20, 30, 42), (4, 7, 10)), ((20, 30, 57), (3.2, 3.2, 4.5)),
+                 ((20, 27, 16), (2.5, 2.5, 16)), ((20, 33, 16), (2.5, 2.5, 16)),
+                 ((20, 45, 48), (1.8, 11, 1.8))]:
+        occ |= np.sum(((ijk - c) / s) ** 2, axis=-1) <= 1.0
+    return occ
+
+
+def test_box_surface_counts_grid_border_as_empty():
+    occ = np.zeros((6, 7, 8), dtype=bool)
+    occ[1:5, 1:6, 1:7] = True  # 4 x 5 x 6 box inside the grid
+    assert surface_mask(occ).sum() == 4 * 5 * 6 - 2 * 3 * 4
+    full = np.ones((4, 5, 6), dtype=bool)  # touches every grid face
+    s = surface_mask(full)
+    assert s.sum() == 4 * 5 * 6 - 2 * 3 * 4
+    assert not s[1:-1, 1:-1, 1:-1].any()
+    single = np.zeros((3, 3, 3), dtype=bool)
+    single[1, 1, 1] = True
+    assert surface_voxels(single).tolist() == [[1, 1, 1]]
+    assert surface_voxels(np.zeros((2, 2, 2), bool)).shape == (0, 3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(arrays(bool, st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 9))))
+def test_surface_equals_erosion_reference(occ):
+    six = ndimage.generate_binary_structure(3, 1)
+    ref = occ & ~ndimage.binary_erosion(occ, six, border_value=0)
+    assert np.array_equal(surface_mask(occ), ref)
+    idx = surface_voxels(occ)
+    assert idx.shape == (int(ref.sum()), 3)
+    assert np.array_equal(idx, np.argwhere(ref))
+
+
+def test_basis_voxels_about_n_on_the_surface():
+    for occ in (ellipsoid_occupancy(), body_occupancy()):
+        S = surface_voxels(occ)
+        assert S.shape[0] > 1000
+        for n in (100, 200, 400):
+            B = basis_voxels(S, n=n)
+            assert abs(B.shape[0] - n) <= 0.05 * n, (B.shape[0], n)
+            assert surface_mask(occ)[tuple(B.T)].all()            # basis voxels are on the surface
+            assert np.unique(B, axis=0).shape[0] == B.shape[0]    # no repeats
+
+
+def test_basis_voxels_cover_the_surface():
+    S = surface_voxels(body_occupancy())
+    B = basis_voxels(S, n=200)
+    d = np.sqrt(((S[:, None, :] - B[None, :, :]) ** 2).sum(-1)).min(1)
+    # cells are ~3.5 voxels: every surface voxel has a basis voxel within about a cell diagonal
+    assert d.max() <= 7.0, d.max()
+
+
+def test_basis_voxels_deterministic_and_invariant():
+    S = surface_voxels(body_occupancy())
+    B = basis_voxels(S)
+    assert np.array_equal(B, basis_voxels(S.copy()))
+    perm = np.random.default_rng(0).permutation(S.shape[0])
+    assert np.array_equal(B, basis_voxels(S[perm]))
+    shift = np.array([7, -3, 11])
+    assert np.array_equal(B + shift, basis_voxels(S + shift))
+
+
+def test_basis_small_inputs():
+    S = np.array([[0, 0, 0], [1, 2, 3], [4, 4, 4]])
+    assert np.array_equal(basis_voxels(S, n=200), S)  # fewer than n: all of them
+    assert basis_voxels(np.zeros((0, 3), int)).shape == (0, 3)
+    B = basis_voxels(np.argwhere(np.ones((10, 10, 10))), n=8, cell_size=5)
+    assert B.shape == (8, 3)

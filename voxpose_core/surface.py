@@ -1,0 +1,138 @@
+"""Surface voxels and basis voxels (Sun et al. 2006, section 4, figure 2).
+
+Surface voxels are the occupied voxels with at least one empty 6-neighbour (about 2000 of the
+~4000 voxels of a person at l = h/60). The 3DSC descriptors are computed only at ~200 *basis*
+voxels, obtained by down-sampling the surface: the surface is binned into cubic cells whose size
+is chosen so that about ``n`` cells are occupied, and in each cell the surface voxel nearest the
+cell's centroid is kept. Everything is deterministic (no random sampling), so one voxel grid
+always gives the same basis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def surface_mask(occupancy: np.ndarray) -> np.ndarray:
+    """Occupied voxels with at least one empty 6-neighbour (outside the grid counts as empty).
+
+    Parameters
+    ----------
+    occupancy : ndarray (nx, ny, nz), bool
+
+    Returns
+    -------
+    mask : ndarray (nx, ny, nz), bool
+    """
+    occ = np.asarray(occupancy, dtype=bool)
+    if occ.ndim != 3:
+        raise ValueError(f"occupancy must be 3-D, got shape {occ.shape}")
+    p = np.pad(occ, 1, constant_values=False)
+    c = p[1:-1, 1:-1, 1:-1]
+    interior = (c & p[:-2, 1:-1, 1:-1] & p[2:, 1:-1, 1:-1] & p[1:-1, :-2, 1:-1]
+                & p[1:-1, 2:, 1:-1] & p[1:-1, 1:-1, :-2] & p[1:-1, 1:-1, 2:])
+    return occ & ~interior
+
+
+def surface_voxels(occupancy: np.ndarray) -> np.ndarray:
+    """Indices of the surface voxels, in C order.
+
+    Parameters
+    ----------
+    occupancy : ndarray (nx, ny, nz), bool
+
+    Returns
+    -------
+    surface_idx : ndarray (S, 3), intp
+    """
+    return np.argwhere(surface_mask(occupancy))
+
+
+def _cell_keys(idx: np.ndarray, cell: float) -> np.ndarray:
+    """Linear key of the cubic cell (edge ``cell`` voxels, anchored at idx.min) of each voxel."""
+    c = np.floor((idx - idx.min(axis=0)) / cell).astype(np.int64)
+    dims = c.max(axis=0) + 1
+    return (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+
+
+def count_cells(idx: np.ndarray, cell: float) -> int:
+    """Number of occupied cells of edge ``cell`` (in voxels) over the points ``idx`` (N, 3)."""
+    return int(np.unique(_cell_keys(idx, cell)).size)
+
+
+def basis_cell_size(surface_idx: np.ndarray, n: int = 200, iterations: int = 30,
+                    tol: float = 0.02) -> float:
+    """Cell edge (in voxels) whose down-sampling keeps about ``n`` cells.
+
+    The occupied-cell count falls (nearly monotonically) as the cell grows, so a fixed number of
+    bisection steps on the cell size finds it, stopping early once the count is within
+    ``tol * n`` of ``n``; the evaluated size whose count is nearest ``n`` wins (ties: the larger
+    cell). Deterministic.
+
+    Parameters
+    ----------
+    surface_idx : ndarray (S, 3), int
+    n : int
+    iterations : int
+    tol : float
+
+    Returns
+    -------
+    cell : float, >= 1
+    """
+    idx = np.asarray(surface_idx)
+    if idx.shape[0] <= n:
+        return 1.0
+    lo, hi = 1.0, float(np.ptp(idx, axis=0).max() + 1)
+    best = (abs(count_cells(idx, lo) - n), -lo)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        m = count_cells(idx, mid)
+        best = min(best, (abs(m - n), -mid))
+        if m > n:
+            lo = mid
+        else:
+            hi = mid
+        if abs(m - n) <= tol * n:
+            break
+    return -best[1]
+
+
+def basis_voxels(surface_idx: np.ndarray, n: int = 200, cell_size: float | None = None) -> np.ndarray:
+    """Deterministic spatial down-sampling of the surface voxels to about ``n`` basis voxels.
+
+    Parameters
+    ----------
+    surface_idx : ndarray (S, 3), int
+        Surface voxel indices (e.g. from :func:`surface_voxels`).
+    n : int
+        Target number of basis voxels (the paper: about 200).
+    cell_size : float, optional
+        Cell edge in voxels; by default chosen with :func:`basis_cell_size`.
+
+    Returns
+    -------
+    basis_idx : ndarray (B, 3), same dtype as ``surface_idx``
+        One surface voxel per occupied cell, the one nearest the centroid of the cell's surface
+        voxels (ties broken by C-order position), ordered by cell; invariant to the order of
+        ``surface_idx`` and to integer translations. ``B`` is within a few % of
+        ``n`` for body-like shapes; all voxels when ``S <= n``.
+    """
+    idx = np.asarray(surface_idx)
+    if idx.ndim != 2 or idx.shape[1] != 3:
+        raise ValueError(f"surface_idx must have shape (S, 3), got {idx.shape}")
+    if idx.shape[0] == 0:
+        return idx.copy()
+    cell = basis_cell_size(idx, n) if cell_size is None else float(cell_size)
+    keys = _cell_keys(idx, cell)
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    pts = idx.astype(np.float64)
+    centroid = np.stack([np.bincount(inverse, pts[:, a]) for a in range(3)], axis=1)
+    centroid /= counts[:, None]
+    d2 = np.sum((pts - centroid[inverse]) ** 2, axis=1)
+    # sort by cell, then distance, then C-order position (so the input order does not matter);
+    # the first of each cell is its pick
+    order = np.lexsort((idx[:, 2], idx[:, 1], idx[:, 0], d2, inverse))
+    first = np.r_[True, inverse[order][1:] != inverse[order][:-1]]
+    return idx[order[first]]
