@@ -573,3 +573,65 @@ def test_generic_write_takes_numpy_fields(tmp_path):
     assert out["/info"].binning_x == 2
     (fr,) = BagReader(p).frames()
     np.testing.assert_array_equal(fr.silhouettes["c"].ravel(), np.arange(24))
+
+
+def _typesupport_check(bag_path, classes) -> int:
+    """Decode every message of the given types with rclpy and compare with our decoding."""
+    ser = pytest.importorskip("rclpy.serialization")
+    r = BagReader(bag_path)
+    types = r.topics()
+    n = 0
+    for ch, rec in r._raw():
+        cls = classes.get(types[ch.topic])
+        if cls is None:
+            continue
+        ours = r._decode(ch, rec)
+        theirs = ser.deserialize_message(rec.data, cls)
+        assert theirs.header.stamp.sec == ours.header.stamp.sec
+        assert theirs.header.stamp.nanosec == ours.header.stamp.nanosec
+        assert theirs.header.frame_id == ours.header.frame_id
+        kind = types[ch.topic]
+        if kind == msgdefs.IMAGE:
+            assert bytes(theirs.data) == ours.data and theirs.encoding == "mono8"
+            assert (theirs.height, theirs.width, theirs.step) == (ours.height, ours.width,
+                                                                  ours.step)
+        elif kind == msgdefs.CAMERA_INFO:
+            assert list(theirs.p) == list(ours.p) and list(theirs.d) == list(ours.d)
+            assert list(theirs.k) == list(ours.k) and theirs.distortion_model == "plumb_bob"
+        elif kind == msgdefs.JOINT_STATE:
+            assert list(theirs.name) == list(ours.name)
+            assert list(theirs.position) == list(ours.position)
+        elif kind == msgdefs.POSE_ARRAY:
+            assert [(p.position.x, p.position.z, p.orientation.w) for p in theirs.poses] == [
+                (p.position.x, p.position.z, p.orientation.w) for p in ours.poses]
+        else:
+            assert bytes(theirs.occupancy) == ours.occupancy
+            assert theirs.voxel_size == ours.voxel_size and theirs.origin.y == ours.origin.y
+            assert (theirs.size_x, theirs.size_y, theirs.size_z, theirs.occupied_count) == (
+                ours.size_x, ours.size_y, ours.size_z, ours.occupied_count)
+        n += 1
+    return n
+
+
+def test_ros2_typesupport_decodes_our_messages(bag_path):
+    """The ROS 2 C typesupport (rclpy) decodes our standard messages to the same values."""
+    pytest.importorskip("rclpy")
+    from geometry_msgs.msg import PoseArray
+    from sensor_msgs.msg import CameraInfo, Image, JointState
+
+    classes = {msgdefs.IMAGE: Image, msgdefs.CAMERA_INFO: CameraInfo,
+               msgdefs.JOINT_STATE: JointState, msgdefs.POSE_ARRAY: PoseArray}
+    assert _typesupport_check(bag_path, classes) == 8 * N_FRAMES
+
+
+def test_ros2_typesupport_decodes_our_voxel_grids(bag_path):
+    """The same for VoxelGrid, when the built voxpose_msgs matches msgs_schema/."""
+    pytest.importorskip("rclpy")
+    installed = SHARE / "voxpose_msgs" / "msg" / "VoxelGrid.msg"
+    if not installed.is_file() or installed.read_bytes() != msgdefs.msg_path(
+            msgdefs.VOXEL_GRID).read_bytes():
+        pytest.skip(f"{installed} is absent or stale (differs from msgs_schema/): "
+                    f"scripts/build_msgs.sh rebuilds it")
+    from voxpose_msgs.msg import VoxelGrid as VoxelGridMsg
+
+    assert _typesupport_check(bag_path, {msgdefs.VOXEL_GRID: VoxelGridMsg}) == N_FRAMES
