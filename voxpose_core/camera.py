@@ -104,35 +104,61 @@ class Camera:
         uv = np.stack([u, v], axis=-1)
         return (uv, z) if return_depth else uv
 
-    def undistort_normalized(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 8):
+    def fold_radius2(self) -> float:
+        """Squared ideal normalized radius where the radial lens polynomial folds back.
+
+        ``r_d = r (1 + k1 r^2 + k2 r^4 + k3 r^6)`` stops increasing where its derivative
+        ``1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3`` (``s = r^2``) first vanishes; beyond it the model
+        maps two rays to one pixel and the real lens is not described. Strong calibrations
+        (e.g. Utrecht's k1 = -0.36) fold inside the image corners. ``inf`` if it never folds.
+        """
+        k1, k2, _, _, k3 = self.D
+        roots = np.roots([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0]) if (k1, k2, k3) != (0, 0, 0) \
+            else np.array([])
+        s = [r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
+        return float(min(s)) if s else float("inf")
+
+    def undistort_normalized(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 8,
+                             return_valid: bool = False):
         """Invert :meth:`distort_normalized`: distorted -> ideal normalized coordinates.
 
         OpenCV's ``undistortPoints`` (a fixed-point iteration) gives the start; Newton steps on
         the exact plumb_bob model then polish it, because the fixed-point iteration alone leaves
         errors of a fraction of a pixel towards the corners of strongly distorted lenses (and
-        ``cv2.undistortPointsIter`` is gone from OpenCV 5).
+        ``cv2.undistortPointsIter`` is gone from OpenCV 5). A point with no preimage inside the
+        fold radius (see :meth:`fold_radius2`) gets the ideal point at the fold radius in its
+        direction, and is flagged invalid.
 
         Parameters
         ----------
         xd, yd : ndarray of shape (N,)
             Distorted normalized coordinates.
+        return_valid : bool
+            Also return the mask of points that were inverted exactly.
 
         Returns
         -------
         x, y : ndarray of shape (N,)
+        valid : ndarray of shape (N,), bool, only if ``return_valid``.
         """
         import cv2
 
         xd = np.asarray(xd, dtype=np.float64).ravel()
         yd = np.asarray(yd, dtype=np.float64).ravel()
         if not self.has_distortion:
-            return xd.copy(), yd.copy()
+            out = (xd.copy(), yd.copy())
+            return out + (np.ones(xd.shape, dtype=bool),) if return_valid else out
         pts = np.stack([xd, yd], axis=-1).reshape(-1, 1, 2)
         start = cv2.undistortPoints(
             pts, np.eye(3), self.D, R=None, P=None,
             criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12),
         ).reshape(-1, 2)
         x, y = start[:, 0].copy(), start[:, 1].copy()
+        s_fold = self.fold_radius2()
+        # Start inside the fold, so Newton finds the physical (smaller) of the two preimages.
+        r2 = x * x + y * y
+        shrink = np.where(r2 > 0.95 * s_fold, np.sqrt(0.95 * s_fold / np.maximum(r2, 1e-300)), 1.0)
+        x, y = x * shrink, y * shrink
         k1, k2, p1, p2, k3 = self.D
         for _ in range(iterations):
             fx, fy = self.distort_normalized(x, y)
@@ -142,31 +168,45 @@ class Camera:
             dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
             a = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
             b = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-            c = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
             d = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
-            det = a * d - b * c
+            det = a * d - b * b  # the Jacobian is symmetric
             ok = np.abs(det) > 1e-12
             det = np.where(ok, det, 1.0)
             x = x - np.where(ok, (d * ex - b * ey) / det, 0.0)
-            y = y - np.where(ok, (a * ey - c * ex) / det, 0.0)
-        return x, y
+            y = y - np.where(ok, (a * ey - b * ex) / det, 0.0)
+        fx, fy = self.distort_normalized(x, y)
+        valid = (np.hypot(fx - xd, fy - yd) < 1e-9) & (x * x + y * y <= s_fold)
+        if not valid.all():
+            bad = ~valid
+            rd = np.maximum(np.hypot(xd[bad], yd[bad]), 1e-300)
+            x[bad] = xd[bad] / rd * np.sqrt(s_fold)
+            y[bad] = yd[bad] / rd * np.sqrt(s_fold)
+        return (x, y, valid) if return_valid else (x, y)
 
-    def pixel_rays(self) -> np.ndarray:
+    def pixel_rays(self, return_valid: bool = False):
         """Unit ray directions (optical frame) through every pixel centre, distortion undone.
+
+        Parameters
+        ----------
+        return_valid : bool
+            Also return which pixels the lens model reaches (see :meth:`fold_radius2`); the
+            others get the ray at the fold radius in their direction.
 
         Returns
         -------
         rays : ndarray of shape (height, width, 3), float64
+        valid : ndarray of shape (height, width), bool, only if ``return_valid``.
         """
         v, u = np.mgrid[0:self.height, 0:self.width].astype(np.float64)
         K = self.K
         # Invert the affine part exactly (skew included), then the lens.
         yn = (v.ravel() - K[1, 2]) / K[1, 1]
         xn = (u.ravel() - K[0, 2] - K[0, 1] * yn) / K[0, 0]
-        x, y = self.undistort_normalized(xn, yn)
+        x, y, valid = self.undistort_normalized(xn, yn, return_valid=True)
         d = np.stack([x, y, np.ones_like(x)], axis=-1)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        return d.reshape(self.height, self.width, 3)
+        rays = d.reshape(self.height, self.width, 3)
+        return (rays, valid.reshape(self.height, self.width)) if return_valid else rays
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)):
