@@ -4,8 +4,9 @@ schemas, ``cdr`` messages, the rig file as the ``rig.yaml`` attachment.
 Messages are encoded and decoded with ``mcap_ros2``'s CDR code, driven by the definition texts
 in :mod:`voxpose_core.msgdefs` (writing) or by the bag's own schemas (reading). Its byte-array
 path is a single copy, so 640x480 images go at tens of thousands per second; the MCAP chunk
-compression is what costs (see ``bench/bench_bag.py``). The output is read back by the
-independent ``rosbags`` library in ``tests/test_bag.py``.
+compression is what costs (see ``bench/bench_bag.py``). ``tests/test_bag.py`` reads the output
+back with the independent ``rosbags`` library (whose own CDR serializer reproduces every
+message byte for byte, zero padding included) and with the ROS 2 C typesupport (rclpy).
 
 Crash safety: the writer pushes every finished chunk to the operating system at once, so a
 writer that dies leaves a file of complete chunks followed by at most one partial record;
@@ -14,10 +15,7 @@ writer that dies leaves a file of complete chunks followed by at most one partia
 
 from __future__ import annotations
 
-import io
-import os
 import re
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, Iterable, Iterator, Optional, Tuple
