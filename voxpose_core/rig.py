@@ -113,7 +113,7 @@ def validate_camera(cam: Camera, source: str = "<rig>", index: int | None = None
                     f"focal lengths must be positive, got fx={K[0, 0]!r}, fy={K[1, 1]!r}")
     if K[0, 1] != 0.0:
         raise _fail(source, index, name, "K", f"skew K[0][1] must be 0, got {K[0, 1]!r}")
-    if not np.array_equal(K[1, 0:1], [0.0]) or not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-12):
+    if K[1, 0] != 0.0 or not np.allclose(K[2], [0.0, 0.0, 1.0], rtol=0.0, atol=1e-12):
         raise _fail(source, index, name, "K",
                     f"must be [fx, 0, cx, 0, fy, cy, 0, 0, 1], got {K.ravel().tolist()}")
     _numbers(cam.D, 5, source, index, name, "D")
@@ -427,15 +427,15 @@ def in_view(camera: Camera, X: np.ndarray, margin: float = 0.0, near: float = 0.
     mask : ndarray of shape (N,), bool
     """
     X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
-    Xc = camera.world_to_camera(X)
-    z = Xc[:, 2]
-    front = z > near
-    zs = np.where(front, z, 1.0)
-    r2 = (Xc[:, 0] / zs) ** 2 + (Xc[:, 1] / zs) ** 2
-    uv = camera.project(X)
+    mask = camera.world_to_camera(X)[:, 2] > near
+    idx = np.flatnonzero(mask)
+    Xc = camera.world_to_camera(X[idx])
+    r2 = (Xc[:, 0] / Xc[:, 2]) ** 2 + (Xc[:, 1] / Xc[:, 2]) ** 2
+    uv = camera.project(X[idx])
     lo, hi_u, hi_v = -0.5 + margin, camera.width - 0.5 - margin, camera.height - 0.5 - margin
     inside = (uv[:, 0] >= lo) & (uv[:, 0] <= hi_u) & (uv[:, 1] >= lo) & (uv[:, 1] <= hi_v)
-    return front & inside & (r2 <= _max_ideal_r2(camera) * 1.0001)
+    mask[idx] = inside & (r2 <= _max_ideal_r2(camera) * 1.0001)
+    return mask
 
 
 def _max_ideal_r2(camera: Camera) -> float:
@@ -452,13 +452,14 @@ def _max_ideal_r2(camera: Camera) -> float:
 
 
 def capture_volume(rig: Rig, floor: float | None = 0.0, ceiling: float | None = None,
-                   margin: float = 0.0, samples: int = 48, extent: float | None = None) -> tuple:
+                   margin: float = 0.0, samples: int = 40, extent: float | None = None,
+                   passes: int = 3) -> tuple:
     """Axis-aligned box around the region every camera sees (for sizing the carving grid).
 
     The common region is found by sampling a lattice over a search box (the cameras' bounding
-    box, grown by ``extent``), keeping the points :func:`in_view` of every camera, and taking
-    their bounding box grown by one lattice step, so the true region is inside the returned box
-    to within the lens model.
+    box, grown by ``extent``), keeping the points :func:`in_view` of every camera and taking
+    their bounding box grown by one lattice step; each further pass re-samples that box, so the
+    step shrinks and the box closes in on the region from outside.
 
     Parameters
     ----------
@@ -469,10 +470,12 @@ def capture_volume(rig: Rig, floor: float | None = 0.0, ceiling: float | None = 
     margin : float
         Image margin in pixels for :func:`in_view`.
     samples : int
-        Lattice points per axis (the cost is ``samples**3 * len(rig)`` projections).
+        Lattice points per axis and pass (cost ``passes * samples**3 * len(rig)`` projections).
     extent : float, optional
-        How far the search box reaches beyond the cameras' bounding box; default half its
+        How far the first search box reaches beyond the cameras' bounding box; default half its
         largest side (at least 1 m).
+    passes : int
+        Lattice refinements.
 
     Returns
     -------
@@ -488,24 +491,27 @@ def capture_volume(rig: Rig, floor: float | None = 0.0, ceiling: float | None = 
     cmin, cmax = C.min(axis=0), C.max(axis=0)
     if extent is None:
         extent = max(1.0, 0.5 * float(np.max(cmax - cmin)))
-    smin, smax = cmin - extent, cmax + extent
-    if floor is not None:
-        smin[2] = max(smin[2], floor) if smax[2] > floor else smin[2]
-    if ceiling is not None:
-        smax[2] = min(smax[2], ceiling)
-    axes = [np.linspace(smin[a], smax[a], samples) for a in range(3)]
-    step = np.array([ax[1] - ax[0] if samples > 1 else 0.0 for ax in axes])
-    P = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    seen = np.ones(len(P), dtype=bool)
-    for cam in rig:
-        idx = np.flatnonzero(seen)
-        seen[idx] = in_view(cam, P[idx], margin=margin)
-    if not seen.any():
-        raise RigError(f"{rig.source}: no point of the search box is seen by all cameras")
-    lo = P[seen].min(axis=0) - step
-    hi = P[seen].max(axis=0) + step
-    if floor is not None:
-        lo[2] = max(lo[2], floor)
-    if ceiling is not None:
-        hi[2] = min(hi[2], ceiling)
+    lo, hi = cmin - extent, cmax + extent
+
+    def clip(lo, hi):
+        if floor is not None:
+            lo[2] = max(lo[2], floor)
+        if ceiling is not None:
+            hi[2] = min(hi[2], ceiling)
+        if np.any(hi < lo):
+            raise RigError(f"{rig.source}: the floor/ceiling leave no capture volume")
+        return lo, hi
+
+    lo, hi = clip(lo, hi)
+    for _ in range(max(1, passes)):
+        axes = [np.linspace(lo[a], hi[a], samples) for a in range(3)]
+        step = (hi - lo) / max(samples - 1, 1)
+        P = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        seen = np.ones(len(P), dtype=bool)
+        for cam in rig:
+            idx = np.flatnonzero(seen)
+            seen[idx] = in_view(cam, P[idx], margin=margin)
+        if not seen.any():
+            raise RigError(f"{rig.source}: no point of the search box is seen by all cameras")
+        lo, hi = clip(P[seen].min(axis=0) - step, P[seen].max(axis=0) + step)
     return lo, hi
