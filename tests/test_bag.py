@@ -145,6 +145,27 @@ def test_rosbags_parses_our_definitions(type_name):
     assert type_name in types
 
 
+@pytest.mark.parametrize("type_name", msgdefs.TOP_LEVEL_TYPES)
+def test_type_hashes(type_name):
+    """The recorded RIHS01 hashes are those of our texts (rosbags computes them) and, when the
+    interface package is installed and current, those rosidl generated."""
+    import json
+
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    ts = get_typestore(Stores.EMPTY)
+    ts.register(get_types_from_msg(msgdefs.full_definition(type_name), type_name))
+    assert ts.hash_rihs01(type_name) == msgdefs.TYPE_HASHES[type_name]
+    pkg, _, name = type_name.split("/")
+    generated = SHARE / pkg / "msg" / f"{name}.json"
+    source = SHARE / pkg / "msg" / f"{name}.msg"
+    if not generated.is_file() or source.read_bytes() != msgdefs.msg_path(type_name).read_bytes():
+        pytest.skip(f"{generated} absent or stale")
+    hashes = {h["type_name"]: h["hash_string"]
+              for h in json.loads(generated.read_text())["type_hashes"]}
+    assert hashes[type_name] == msgdefs.TYPE_HASHES[type_name]
+
+
 def test_unknown_bundled_type_is_refused():
     with pytest.raises(BagError, match="nav_msgs/msg/Odometry"):
         msgdefs.full_definition("nav_msgs/msg/Odometry")
@@ -223,6 +244,9 @@ def test_rosbags_reads_our_bag(bag_path):
         assert types == BagReader(bag_path).topics()
         for conn in reader.connections:
             assert conn.msgdef.data == msgdefs.full_definition(conn.msgtype)
+            (qos,) = conn.ext.offered_qos_profiles
+            assert (qos.history.name, qos.depth, qos.reliability.name, qos.durability.name) == (
+                "KEEP_LAST", 10, "RELIABLE", "VOLATILE")
         for conn, log_time, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec

@@ -35,6 +35,14 @@ DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
 SILHOUETTE_TOPIC_RE = re.compile(r"^/cameras/([A-Za-z0-9_]+)/silhouette$")
 _NS = 1_000_000_000
 
+# The channel's offered QoS as rosbag2 (metadata version 9) records it: the default profile,
+# reliable, volatile, keep last 10, infinite durations. ``ros2 bag play`` offers it again.
+_INFINITE = "{sec: 9223372036, nsec: 854775807}"
+OFFERED_QOS_PROFILES = (
+    "- history: keep_last\n  depth: 10\n  reliability: reliable\n  durability: volatile\n"
+    f"  deadline: {_INFINITE}\n  lifespan: {_INFINITE}\n  liveliness: automatic\n"
+    f"  liveliness_lease_duration: {_INFINITE}\n  avoid_ros_namespace_conventions: false\n")
+
 
 # ---------------------------------------------------------------------- small pure helpers
 def stamp_to_time(stamp_ns: int) -> dict:
@@ -253,8 +261,13 @@ class BagWriter:
             self._encoders[type_name] = encoders[type_name]
             self._schemas[type_name] = self._writer.register_schema(
                 type_name, SCHEMA_ENCODING, text.encode("utf-8"))
+        # the channel metadata rosbag2 writes (the MCAP ros2 profile requires the QoS)
+        metadata = {"offered_qos_profiles": OFFERED_QOS_PROFILES}
+        if definition is None and type_name in msgdefs.TYPE_HASHES:
+            metadata["topic_type_hash"] = msgdefs.TYPE_HASHES[type_name]
         channel_id = self._writer.register_channel(
-            topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=self._schemas[type_name])
+            topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=self._schemas[type_name],
+            metadata=metadata)
         self._channels[topic] = (channel_id, type_name)
         self._sequence[topic] = 0
         return channel_id

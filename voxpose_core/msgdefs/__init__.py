@@ -34,6 +34,17 @@ POSE_ARRAY = "geometry_msgs/msg/PoseArray"
 VOXEL_GRID = "voxpose_msgs/msg/VoxelGrid"
 TOP_LEVEL_TYPES = (IMAGE, CAMERA_INFO, JOINT_STATE, POSE_ARRAY, VOXEL_GRID)
 
+# REP 2011 type description hashes (RIHS01) of the bundled definitions, as rosidl generates them
+# (share/<pkg>/msg/<Type>.json); rosbag2 records them as the channel's ``topic_type_hash``.
+# tests/test_bag.py recomputes them from the texts: a changed .msg must update its hash here.
+TYPE_HASHES = {
+    IMAGE: "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47",
+    CAMERA_INFO: "RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275",
+    JOINT_STATE: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e",
+    POSE_ARRAY: "RIHS01_af0cc36d190e104d546d168d6b39df04fa4b4ccecf59cb4c9ed328d3d5004aa0",
+    VOXEL_GRID: "RIHS01_c1d55efd4a164cae8cab97cfd07826340ffe99e7c78ce2b943de5ce989d64977",
+}
+
 
 def _split_type(type_name: str) -> tuple[str, str]:
     """``pkg/Type`` or ``pkg/msg/Type`` -> (pkg, Type)."""
