@@ -513,9 +513,10 @@ def test_bag_cut_after_a_chunk_reads_up_to_it(tmp_path):
     ends = _chunk_ends(full)
     assert len(ends) >= 4
     data = full.read_bytes()
-    end, last_time = ends[len(ends) // 2]
-    for extra in (0, 100):  # exactly after the chunk; and with a partial next record
-        cut = tmp_path / f"cut{extra}.mcap"
+    n_all = sum(1 for _ in BagReader(full).messages())
+    cases = [(end, t, extra) for end, t in (ends[len(ends) // 2], ends[-1]) for extra in (0, 100)]
+    for end, last_time, extra in cases:  # right after a chunk, or with a partial next record
+        cut = tmp_path / f"cut{end}_{extra}.mcap"
         cut.write_bytes(data[:end + extra])
         with pytest.raises(BagError, match="truncated"):
             BagReader(cut)
@@ -523,6 +524,8 @@ def test_bag_cut_after_a_chunk_reads_up_to_it(tmp_path):
         assert r.truncated and r.cameras() == list(CAMS)
         got = list(r.messages())
         assert got and max(s for _, s, _ in got) == last_time
+        if end == ends[-1][0]:
+            assert len(got) == n_all  # cut after the last chunk: nothing lost
         frames = list(r.frames())
         complete = [fr for fr in frames if len(fr.silhouettes) == len(CAMS)]
         assert len(complete) >= 1
