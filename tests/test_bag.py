@@ -662,3 +662,33 @@ def test_ros2_typesupport_decodes_our_voxel_grids(bag_path):
     from voxpose_msgs.msg import VoxelGrid as VoxelGridMsg
 
     assert _typesupport_check(bag_path, {msgdefs.VOXEL_GRID: VoxelGridMsg}) == N_FRAMES
+
+
+def test_finished_bag_without_summary_reads_in_order(tmp_path):
+    from mcap.writer import IndexType, Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from voxpose_core.bag import OFFERED_QOS_PROFILES
+
+    p = tmp_path / "unindexed.mcap"
+    full = msgdefs.full_definition(msgdefs.JOINT_STATE)
+    enc = serialize_dynamic(msgdefs.JOINT_STATE, full)[msgdefs.JOINT_STATE]
+    with open(p, "wb") as f:
+        w = Writer(f, index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False,
+                   use_statistics=False, use_summary_offsets=False)
+        w.start(profile="ros2", library="test")
+        w.add_attachment(0, 0, "rig.yaml", "application/yaml", b"format: voxpose-rig/1\n")
+        sid = w.register_schema(msgdefs.JOINT_STATE, "ros2msg", full.encode())
+        cid = w.register_channel(names.JOINT_STATES_TOPIC, "cdr", sid,
+                                 {"offered_qos_profiles": OFFERED_QOS_PROFILES})
+        for f_ in range(3):
+            msg = {"header": {"stamp": stamp_to_time(10 + f_), "frame_id": ""},
+                   "name": list(names.ANGLE_NAMES), "position": gt_angles(f_).tolist(),
+                   "velocity": [], "effort": []}
+            w.add_message(cid, 10 + f_, enc(msg), 10 + f_)
+        w.finish()
+    r = BagReader(p)
+    assert r._linear and not r.truncated
+    stamps, angles = r.joint_states()
+    assert list(stamps) == [10, 11, 12]
+    np.testing.assert_array_equal(angles[2], gt_angles(2))

@@ -34,6 +34,7 @@ MESSAGE_ENCODING = "cdr"
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
 SILHOUETTE_TOPIC_RE = re.compile(r"^/cameras/([A-Za-z0-9_]+)/silhouette$")
 _NS = 1_000_000_000
+_UNINDEXED = object()  # _read_summary: a valid footer without a summary section
 
 # The channel's offered QoS as rosbag2 (metadata version 9) records it: the default profile,
 # reliable, volatile, keep last 10, infinite durations. ``ros2 bag play`` offers it again.
@@ -509,6 +510,7 @@ class BagReader:
         self.path = _resolve_path(path)
         self.recover = bool(recover)
         self.truncated = False  # True when recovering a bag without a valid summary
+        self._linear = False  # no index: messages are read in file order
         self._schemas: Dict[int, object] = {}
         self._channels: Dict[int, object] = {}
         self._decoders: Dict[int, Callable] = {}
@@ -536,12 +538,15 @@ class BagReader:
         if magic != MCAP_MAGIC:
             raise self._fail("not an MCAP file (bad magic bytes)")
         summary = self._read_summary()
-        if summary is None:
+        if summary is _UNINDEXED:  # finished but written without a summary: read it in order
+            self._linear = True
+            self._scan_linear()
+        elif summary is None:
             if not self.recover:
                 raise self._fail("truncated or unfinished: no valid MCAP footer/summary (was "
                                  "the writer interrupted?); BagReader(..., recover=True) reads "
                                  "its complete chunks")
-            self.truncated = True
+            self.truncated = self._linear = True
             self._scan_linear()
         else:
             self._summary = summary
@@ -555,7 +560,8 @@ class BagReader:
             self._decoders[cid] = self._make_decoder(channel)
 
     def _read_summary(self):
-        """The summary of a finished bag, or None when the footer or summary is damaged."""
+        """The summary of a finished bag; ``_UNINDEXED`` for a finished bag without one; None
+        when the footer or summary is missing or damaged."""
         from mcap.reader import SeekingReader
 
         size = self.path.stat().st_size
@@ -564,8 +570,8 @@ class BagReader:
                 summary = SeekingReader(f).get_summary()
         except Exception:  # any damage at the end means: no usable summary
             return None
-        if summary is None:
-            return None
+        if summary is None:  # a valid footer that points at no summary
+            return _UNINDEXED
         for ci in summary.chunk_indexes:  # a summary pointing past the end is stale
             if ci.chunk_start_offset + ci.chunk_length > size:
                 return None
@@ -605,8 +611,9 @@ class BagReader:
         except UnicodeDecodeError:
             raise self._fail(f"attachment '{names.RIG_ATTACHMENT}' is not UTF-8 text") from None
 
-    def _records_linear(self, stop_at_damage: bool = True):
-        """Records (chunks broken up) of the file in order, stopping at the first damage."""
+    def _records_linear(self):
+        """Records (chunks broken up) of the file in order; a recovered (truncated) bag stops
+        at its first damaged record, any other raises."""
         from mcap.stream_reader import StreamReader
 
         with open(self.path, "rb") as f:
@@ -616,10 +623,10 @@ class BagReader:
                     rec = next(it)
                 except StopIteration:
                     return
-                except Exception:  # a partial record at the end of a crashed bag
-                    if stop_at_damage:
+                except Exception as e:  # a partial record at the end of a crashed bag
+                    if self.truncated:
                         return
-                    raise
+                    raise self._fail(f"damaged data: {e or type(e).__name__}") from None
                 yield rec
 
     def _scan_linear(self) -> None:
@@ -713,8 +720,8 @@ class BagReader:
         from mcap.reader import SeekingReader
 
         wanted = None if topics is None else set(topics)
-        if self.truncated:
-            # a recovered bag has no index; the file order is the write order
+        if self._linear:
+            # no index: the file order is the write order
             for rec in self._records_linear():
                 if isinstance(rec, Message):
                     ch = self._channels.get(rec.channel_id)
