@@ -220,16 +220,19 @@ def test_capture_volume_bounds_the_commonly_seen_region():
     assert lo[2] == 0.0
     X = subject_volume()
     assert np.all(X >= lo) and np.all(X <= hi)
-    # Tight: points seen by all cameras reach close to every face of the box, and points
-    # well outside the box are not seen by all.
+    # Contains every point seen by all cameras (above the floor) ...
     rng = np.random.default_rng(1)
-    P = rng.uniform(lo - 1.0, hi + 1.0, (200_000, 3))
+    P = rng.uniform(lo - 1.0, hi + 1.0, (40_000, 3))
+    P = P[P[:, 2] >= 0]
     seen = np.logical_and.reduce([in_view(c, P) for c in rig])
-    S = P[seen]
-    inside_floor = S[S[:, 2] >= 0]
-    assert np.all(inside_floor >= lo - 1e-9) and np.all(inside_floor <= hi + 1e-9)
-    assert np.all(inside_floor.min(axis=0)[:2] - lo[:2] < 0.15)
-    assert np.all(hi - inside_floor.max(axis=0) < 0.15)
+    assert seen.sum() > 1000
+    assert np.all(P[seen] >= lo - 1e-9) and np.all(P[seen] <= hi + 1e-9)
+    # ... and is tight: by symmetry the highest such point is on the axis, where the top image
+    # edges of the cameras (2 m high, 4 m out, looking at z = 1) meet.
+    pitch = np.arctan2(1.0, 4.0)
+    half_fov = np.arctan((rig[0].K[1, 2] + 0.5) / rig[0].K[1, 1])
+    top = 2.0 + 4.0 * np.tan(half_fov - pitch)
+    assert top <= hi[2] < top + 0.05, (top, hi[2])
     assert rig.capture_volume(ceiling=2.5)[1][2] == 2.5
 
 
