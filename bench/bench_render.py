@@ -67,6 +67,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--cameras", type=int, default=6)
+    ap.add_argument("--radius", type=float, default=4.0, help="camera circle radius, m")
     ap.add_argument("--distortion", action="store_true",
                     help="plumb_bob k1=-0.25 k2=0.08 p1=1e-3 p2=-1e-3 (the general path)")
     args = ap.parse_args(argv)
@@ -77,7 +78,7 @@ def main(argv=None):
     C, A = body.ellipsoids(names, frames, np.repeat(R, args.frames, axis=0))
     D = [-0.25, 0.08, 1e-3, -1e-3, 0.0] if args.distortion else None
     t0 = time.perf_counter()
-    r = SilhouetteRenderer(circular_cameras(args.cameras, distortion=D))
+    r = SilhouetteRenderer(circular_cameras(args.cameras, radius=args.radius, distortion=D))
     t_init = time.perf_counter() - t0
     r.render(C[0], A[0])  # warm-up
     t0 = time.perf_counter()
@@ -86,7 +87,7 @@ def main(argv=None):
         imgs = r.render(C[f], A[f])
         fg += sum(int(np.count_nonzero(i)) for i in imgs[:1])
     dt = time.perf_counter() - t0
-    print(f"{args.cameras} cameras 640x480, {A.shape[1]} ellipsoids, "
+    print(f"{args.cameras} cameras 640x480 at {args.radius:g} m, {A.shape[1]} ellipsoids, "
           f"distortion={'yes' if args.distortion else 'no'}: "
           f"{args.frames / dt:.1f} frames/s, {1000 * dt / args.frames:.2f} ms/frame "
           f"(set-up {t_init:.2f} s, mean foreground in cam0 {fg / args.frames:.0f} px)")

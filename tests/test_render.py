@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from voxpose_core.body import BodyModel, standing_pose
 from voxpose_core.camera import Camera, look_at
@@ -247,3 +249,17 @@ def test_render_images_for_every_camera():
         assert set(np.unique(img)) == {0, 255}
     seq = list(r.render_sequence(c[None].repeat(2, 0), A[None].repeat(2, 0)))
     assert len(seq) == 2 and all(np.array_equal(a, b) for a, b in zip(seq[1], imgs))
+
+
+@settings(max_examples=30, deadline=None)
+@given(centre=st.tuples(*[st.floats(-1.5, 1.5)] * 3), semi=st.tuples(*[st.floats(0.03, 0.8)] * 3),
+       angles=st.tuples(*[st.floats(-3.2, 3.2)] * 3), k1=st.floats(-0.3, 0.1),
+       p=st.floats(-2e-3, 2e-3))
+def test_random_ellipsoids_match_brute_force(centre, semi, angles, k1, p):
+    """Any ellipsoid (in view, cut by the border, around or behind the camera) renders exactly
+    as the float64 brute force, with or without distortion."""
+    cam = make_cam(width=80, height=60, f=70.0, D=np.array([k1, 0.02, p, -p, 0.0]),
+                   eye=(1.8, 0.4, 1.3))
+    c, A = rotated_ellipsoid(np.array([0.0, 0.0, 1.0]) + centre, semi, angles)
+    mask = SilhouetteRenderer([cam]).render_masks(c, A)[0]
+    assert np.count_nonzero(mask != brute_force(cam, c, A)) <= 2

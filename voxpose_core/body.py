@@ -72,15 +72,8 @@ def find_end_site(index: dict, parent: str):
 
 
 # --------------------------------------------------------------------------- segment table
-@dataclass(frozen=True)
-class Point:
-    """A point of the skeleton: the mean of ``joints``, the End Site of ``end_of``, or an
-    extrapolation ``base + factor * (base - back)``; :func:`_resolve` tries ``options`` in order.
-    """
-
-    options: tuple
-
-
+# A skeleton point is a tuple of fallback options, tried in order by _resolve: the mean of some
+# joints, the End Site of a joint, or an extrapolation base + factor * (base - back).
 def _J(*names):
     return ("mean", names)
 
@@ -230,13 +223,11 @@ def detect_local_axes(index: dict, positions: np.ndarray, rotations: np.ndarray)
     return left, up
 
 
-def ellipsoid_matrices(centres: np.ndarray, axes: np.ndarray, semi: np.ndarray) -> np.ndarray:
+def ellipsoid_matrices(axes: np.ndarray, semi: np.ndarray) -> np.ndarray:
     """Shape matrices A = Q diag(1/s^2) Q^T.
 
     Parameters
     ----------
-    centres : ndarray of shape (..., 3)
-        Unused except for the shape check; kept for symmetry with callers.
     axes : ndarray of shape (..., 3, 3)
         Orthonormal principal axes as columns Q.
     semi : ndarray of shape (..., 3)
@@ -246,7 +237,6 @@ def ellipsoid_matrices(centres: np.ndarray, axes: np.ndarray, semi: np.ndarray) 
     -------
     A : ndarray of shape (..., 3, 3)
     """
-    del centres
     w = 1.0 / np.square(semi)
     return np.einsum("...ik,...k,...jk->...ij", axes, w, axes)
 
@@ -381,7 +371,7 @@ class BodyModel:
             p1 = _resolve(seg.distal, index, positions)
             c, Q, semi = _segment_frame(seg, p0, p1, index, rotations, left_l, up_l, H, k)
             centres[:, e] = c
-            A[:, e] = ellipsoid_matrices(c, Q, semi)
+            A[:, e] = ellipsoid_matrices(Q, semi)
         if single:
             return centres[0], A[0]
         return centres, A

@@ -32,14 +32,13 @@ from .camera import Camera
 _BOX_MARGIN = 1e-5
 
 
-class _View:
-    """Per-camera precomputation: normalized coordinates of every pixel and their ranges."""
+class _Lens:
+    """Per-intrinsics precomputation: normalized coordinates of every pixel and their ranges.
+
+    Depends only on size, K and D, so the cameras of a rig sharing a lens model share one.
+    """
 
     def __init__(self, cam: Camera):
-        self.cam = cam
-        self.R = cam.R
-        self.t = cam.t
-        self.H, self.W = cam.height, cam.width
         d = cam.pixel_rays()  # (H, W, 3), unit, optical frame
         x = d[..., 0] / d[..., 2]
         y = d[..., 1] / d[..., 2]
@@ -58,6 +57,27 @@ class _View:
         mono = lambda a: bool(np.all(np.diff(a) >= 0))  # noqa: E731
         self.col_sorted = mono(self.colmin) and mono(self.colmax)
         self.row_sorted = mono(self.rowmin) and mono(self.rowmax)
+
+    @staticmethod
+    def key(cam: Camera) -> tuple:
+        return (cam.width, cam.height, cam.K.tobytes(), cam.D.tobytes())
+
+
+class _View:
+    """One camera: its pose and (shared) lens tables."""
+
+    def __init__(self, cam: Camera, lens: _Lens):
+        self.cam = cam
+        self.R = cam.R
+        self.t = cam.t
+        self.H, self.W = cam.height, cam.width
+        self.lens = lens
+        for name in ("separable", "x", "y", "colmin", "colmax", "rowmin", "rowmax"):
+            setattr(self, name, getattr(lens, name))
+        if lens.separable:
+            self.xr, self.yc = lens.xr, lens.yc
+        # Own copies of the flags, so that a test may force the scanning path on one view.
+        self.col_sorted, self.row_sorted = lens.col_sorted, lens.row_sorted
 
     # ------------------------------------------------------------------ boxes
     def _range(self, lo, hi, vmin, vmax, sorted_):
@@ -152,13 +172,17 @@ class SilhouetteRenderer:
     Parameters
     ----------
     cameras : iterable of Camera
-        A list of cameras or a ``Rig`` (anything iterating cameras). The per-pixel rays of each
-        camera are computed once, here.
+        A list of cameras or a ``Rig`` (anything iterating cameras). The per-pixel rays are
+        computed once, here, and shared by cameras with the same size, K and D.
     """
 
     def __init__(self, cameras):
         self.cameras = list(cameras)
-        self._views = [_View(cam) for cam in self.cameras]
+        lenses = {}
+        for cam in self.cameras:
+            if _Lens.key(cam) not in lenses:
+                lenses[_Lens.key(cam)] = _Lens(cam)
+        self._views = [_View(cam, lenses[_Lens.key(cam)]) for cam in self.cameras]
 
     def __len__(self) -> int:
         return len(self.cameras)
