@@ -77,6 +77,23 @@ def test_round_trip(fmt, make, tmp_path):
     assert_same_rig(rig, load_any_rig(tmp_path))
 
 
+@pytest.mark.parametrize("fmt", sorted(WRITERS))
+def test_names_yaml_would_misread(fmt, tmp_path):
+    """EasyMocap names cameras 01, 02, ...: every writer must keep such names strings."""
+    base = circular_rig(4)
+    rig = Rig([Camera(n, c.width, c.height, c.K, c.D, c.R, c.t)
+               for n, c in zip(["01", "yes", "1_0", "null"], base)])
+    write, read, _ = WRITERS[fmt]
+    if fmt == "easymocap_yml":  # OpenCV's YAML writer does not quote null: refused, not lost
+        with pytest.raises(RigError, match="camera 'null': field 'name'"):
+            write(rig, tmp_path)
+        rig = Rig([Camera(n, c.width, c.height, c.K, c.D, c.R, c.t)
+                   for n, c in zip(["01", "yes", "1_0", "NUL"], base)])
+        assert read(write(rig, tmp_path)).names == ("01", "yes", "1_0", "NUL")
+        return
+    assert read(write(rig, tmp_path)).names == ("01", "yes", "1_0", "null")
+
+
 def test_chained_round_trip_through_every_format(tmp_path):
     rig = random_rig(2)
     cur = rig

@@ -131,6 +131,12 @@ def test_bad_file(text, words):
     assert words in str(e.value)
 
 
+def test_unquoted_numeric_name_gets_a_hint():
+    text = two_camera_text().replace("name: cam1", "name: 01")
+    with pytest.raises(RigError, match=r"camera #1: field 'name': .*got 1 \(quote it"):
+        rig_from_yaml_text(text, source="f.yaml")
+
+
 def test_missing_name_is_reported_by_position():
     with pytest.raises(RigError, match=r"camera #1: field 'name': missing"):
         rig_from_yaml_text(two_camera_text(name=KeyError), source="f.yaml")

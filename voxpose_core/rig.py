@@ -242,7 +242,10 @@ def _camera_from_dict(d, source: str, index: int) -> Camera:
         if key not in d:
             raise _fail(source, index, name, key, "missing")
     if name is None or not NAME_RE.match(name):
-        raise _fail(source, index, name, "name", f"must match [A-Za-z0-9_]+, got {d['name']!r}")
+        hint = " (quote it: YAML reads it as a number or boolean)" \
+            if isinstance(d["name"], (int, float, bool)) else ""
+        raise _fail(source, index, name, "name",
+                    f"must match [A-Za-z0-9_]+, got {d['name']!r}{hint}")
     width = _size(d["width"], source, index, name, "width")
     height = _size(d["height"], source, index, name, "height")
     arrays = {f: _numbers(d[f], n, source, index, name, f)
@@ -320,7 +323,8 @@ def rig_to_yaml_text(rig: Rig) -> str:
     lines = [f"format: {FORMAT}", f"world_frame: {rig.world_frame}", "cameras:"]
     for c in rig:
         lines += [
-            f"  - name: {c.name}",
+            # Quoted: YAML 1.1 would read names such as 01, 1_0 or yes as numbers/booleans.
+            f'  - name: "{c.name}"',
             f"    width: {c.width}",
             f"    height: {c.height}",
             f"    K: {_flow(c.K)}",

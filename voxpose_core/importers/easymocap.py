@@ -24,6 +24,7 @@ from .rotations import rotation_to_rvec, rvec_to_rotation
 
 INTRI_NAMES = ("intri.yml", "intri.yaml", "intri.xml")
 EXTRI_NAMES = ("extri.yml", "extri.yaml", "extri.xml")
+YAML_KEYWORDS = ("null", "true", "false")
 ROT_TOL = 1e-6  # Rodrigues vs matrix agreement (EasyMocap writes both from one R)
 
 
@@ -120,6 +121,12 @@ def save_easymocap_rig(rig: Rig, directory, ext: str = "yml") -> tuple:
     import cv2
 
     d = Path(directory)
+    if ext != "xml":
+        # OpenCV's YAML writer leaves these unquoted and its reader then sees null/booleans.
+        bad = [c.name for c in rig if c.name.lower() in YAML_KEYWORDS]
+        if bad:
+            raise RigError(f"{d}: camera {bad[0]!r}: field 'name': OpenCV YAML cannot store "
+                           f"this name; write XML (ext='xml') or rename the camera")
     d.mkdir(parents=True, exist_ok=True)
     intri_path, extri_path = d / f"intri.{ext}", d / f"extri.{ext}"
     fi, fe = open_storage(intri_path, "w"), open_storage(extri_path, "w")

@@ -114,7 +114,7 @@ def ros_yaml_text(camera: Camera) -> str:
 
     P = np.hstack([camera.K, np.zeros((3, 1))])
     lines = [f"image_width: {camera.width}", f"image_height: {camera.height}",
-             f"camera_name: {camera.name}"]
+             f'camera_name: "{camera.name}"']
     lines += mat("camera_matrix", 3, 3, camera.K)
     lines += ["distortion_model: plumb_bob"]
     lines += mat("distortion_coefficients", 1, 5, camera.D)
@@ -163,8 +163,9 @@ def load_ros_rig(path) -> Rig:
             raise RigError(f"{source}: camera #{i}: expected a mapping")
         name = e.get("name")
         if not isinstance(name, str) or not NAME_RE.match(name):
+            hint = " (quote it)" if isinstance(name, (int, float, bool)) else ""
             raise RigError(f"{source}: camera #{i}: field 'name': must match [A-Za-z0-9_]+, "
-                           f"got {name!r}")
+                           f"got {name!r}{hint}")
         R, t = _pose(e, source, i, name)
         ipath = path.parent / str(e.get("intrinsics", f"{name}.yaml"))
         intr = intrinsics_from_ros_yaml(_read_text(ipath), str(ipath), name)
@@ -179,7 +180,7 @@ def extrinsics_text(rig: Rig, rodrigues: bool = False) -> str:
 
     lines = [f"format: {EXTRINSICS_FORMAT}", f"world_frame: {rig.world_frame}", "cameras:"]
     for c in rig:
-        lines += [f"  - name: {c.name}", f"    intrinsics: {c.name}.yaml"]
+        lines += [f'  - name: "{c.name}"', f'    intrinsics: "{c.name}.yaml"']
         if rodrigues:
             lines += [f"    rvec: {flow(rotation_to_rvec(c.R))}", f"    tvec: {flow(c.t)}"]
         else:
