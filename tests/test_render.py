@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from voxpose_core.body import BodyModel, standing_pose
 from voxpose_core.camera import Camera, look_at
 from voxpose_core.render import SilhouetteRenderer, outline_conic
+from voxpose_core.rig import circular_rig
 
 DIST = np.array([-0.22, 0.06, 8e-4, -6e-4, 0.0])
 
@@ -247,6 +248,9 @@ def test_render_images_for_every_camera():
     for img in imgs:
         assert img.dtype == np.uint8 and img.shape == (120, 160)
         assert set(np.unique(img)) == {0, 255}
+    with pytest.raises(ValueError):
+        r.render(c[None], A[None])
+    assert not any(m.any() for m in r.render(np.zeros((0, 3)), np.zeros((0, 3, 3))))
     seq = list(r.render_sequence(c[None].repeat(2, 0), A[None].repeat(2, 0)))
     assert len(seq) == 2 and all(np.array_equal(a, b) for a, b in zip(seq[1], imgs))
 
@@ -263,3 +267,22 @@ def test_random_ellipsoids_match_brute_force(centre, semi, angles, k1, p):
     c, A = rotated_ellipsoid(np.array([0.0, 0.0, 1.0]) + centre, semi, angles)
     mask = SilhouetteRenderer([cam]).render_masks(c, A)[0]
     assert np.count_nonzero(mask != brute_force(cam, c, A)) <= 2
+
+
+def test_standing_body_in_a_circular_rig():
+    """The body seen by the paper's rig: in every view, the silhouette spans from the projected
+    crown to the projected soles, and the frontal view is wider than the side views."""
+    rig = circular_rig(6, width=320, height=240, target=(0.0, 0.0, 0.9))
+    names, P, R = standing_pose(1.75)
+    c, A = BodyModel().ellipsoids(names, P[0], R[0])
+    masks = SilhouetteRenderer(rig).render_masks(c, A)
+    widths = []
+    for cam, mask in zip(rig, masks):
+        rows = np.flatnonzero(mask.any(axis=1))
+        cols = np.flatnonzero(mask.any(axis=0))
+        top = cam.project(np.array([0.0, 0.0, 1.75]))[1]
+        assert abs(rows[0] - top) < 2.0
+        # The soles: the lowest pixel is a foot point, near the floor below the body.
+        assert rows[-1] > cam.project(np.array([0.0, 0.0, 0.05]))[1] - 2.0
+        widths.append(cols[-1] - cols[0])
+    assert widths[0] > 1.5 * widths[1] and widths[0] > 1.5 * widths[2]  # cam0 faces the subject

@@ -201,9 +201,12 @@ class SilhouetteRenderer:
         -------
         masks : list of ndarray of shape (H, W), bool, one per camera
         """
-        centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
-        A = np.asarray(A, dtype=np.float64).reshape(-1, 3, 3)
-        Binv = np.linalg.inv(A)
+        centres = np.asarray(centres, dtype=np.float64)
+        A = np.asarray(A, dtype=np.float64)
+        if centres.ndim != 2 or A.ndim != 3 or A.shape != centres.shape + (3,):
+            raise ValueError(f"render: one frame of centres (E, 3) and A (E, 3, 3) expected, "
+                             f"got {centres.shape} and {A.shape} (use render_sequence)")
+        Binv = np.linalg.inv(A) if len(A) else A
         return [v.render_mask(centres, A, Binv) for v in self._views]
 
     def render(self, centres, A) -> list:
