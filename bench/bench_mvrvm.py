@@ -1,0 +1,116 @@
+"""Benchmark of voxpose_core.mvrvm.MVRVM at the paper's scale (Sun et al. 2006, section 6).
+
+N = 1744 training and 1411 test examples, d = 200 features, M = 8 outputs, synthetic:
+a 4-D latent pose z drives 200 soft-assignment features (like eq. 5's averaged MPPCA
+posteriors: non-negative, summing to one) and 8 smooth outputs with different noise levels.
+Prints the fit time, the relevance vectors kept, the test error against the noise-free truth
+and the noise levels recovered. Then a turning-walk check of the pose encoding end to end
+(features -> MVRVM -> PosePCA codes -> 42 angles) for the raw and the torso6d encodings.
+
+Run:  .venv/bin/python bench/bench_mvrvm.py [--quick]
+"""
+
+import os
+
+# One BLAS thread: the machine is shared, and OpenBLAS threads spinning on busy cores made
+# the small Cholesky factorisations here 100x slower than single-threaded.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from voxpose_core.metrics import (TORSO_X, TORSO_Y, TORSO_Z, canonical_torso,  # noqa: E402
+                                  heading_rms_deg, mean_rms_deg)
+from voxpose_core.mvrvm import MVRVM, median_distance, select_width  # noqa: E402
+from voxpose_core.pose_pca import PosePCA  # noqa: E402
+
+
+def synthetic(n, d=200, M=8, latent=3, seed=0, noise=None):
+    rng = np.random.default_rng(seed)
+    crng = np.random.default_rng(1234)            # the same "world" for train and test
+    centres = crng.uniform(-1, 1, (d, latent))
+    A = crng.normal(0, 1.0, (M, latent))
+    b = crng.uniform(0, 2 * np.pi, M)
+    if noise is None:
+        noise = np.linspace(0.02, 0.2, M)
+    z = rng.uniform(-1, 1, (n, latent))
+    logits = -((z[:, None, :] - centres[None]) ** 2).sum(-1) / (2 * 0.35**2)
+    X = np.exp(logits - logits.max(1, keepdims=True))
+    X /= X.sum(1, keepdims=True)
+    X = np.abs(X + rng.normal(0, 0.002, X.shape))
+    F = np.sin(z @ A.T + b)
+    return X, F, F + rng.normal(0, 1, F.shape) * noise, noise
+
+
+def turning_walk(n, turns, heading0, seed):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n)
+    phase = 2 * np.pi * t / 40.0 + rng.uniform(0, 2 * np.pi)
+    lat = np.stack([np.cos(phase), np.sin(phase), np.cos(2 * phase), np.sin(2 * phase)], 1)
+    mix = np.random.default_rng(7).normal(0, 0.3, (4, 42))
+    a = lat @ mix + rng.normal(0, 0.01, (n, 42))
+    h = heading0 + 2 * np.pi * turns * t / n
+    a[:, TORSO_Y], a[:, TORSO_X], a[:, TORSO_Z] = h, 0.1 * np.sin(phase), 0.05 * np.cos(phase)
+    # an observer's features: world-aligned shape depends on heading and gait phase
+    x = np.stack([np.cos(h), np.sin(h), np.cos(phase), np.sin(phase)], 1)
+    return canonical_torso(a), x + rng.normal(0, 0.03, x.shape)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="smaller sizes")
+    args = ap.parse_args()
+    ntr, nte = (600, 400) if args.quick else (1744, 1411)
+
+    Xtr, Ftr, Ytr, noise = synthetic(ntr, seed=0)
+    Xte, Fte, _, _ = synthetic(nte, seed=1)
+    med = median_distance(Xtr)
+    t = time.perf_counter()
+    best, scores = select_width(Xtr, Ytr, [0.5 * med, med, 2 * med], val_fraction=0.2)
+    t_sel = time.perf_counter() - t
+    print(f"select_width over {[round(s['width'], 4) for s in scores]}: "
+          f"val_rmse {[round(s['val_rmse'], 4) for s in scores]}, "
+          f"n_relevance {[s['n_relevance'] for s in scores]} -> width {best:.4f} ({t_sel:.1f} s)")
+
+    m = MVRVM(width=best).fit(Xtr, Ytr)
+    P = m.predict(Xte)
+    rmse = np.sqrt(np.mean((P - Fte) ** 2, axis=0))
+    h = m.log_marginal_likelihood_history_
+    print(f"MVRVM fit N={ntr} d={Xtr.shape[1]} M={Ytr.shape[1]}: {m.fit_seconds_:.2f} s, "
+          f"{m.n_iter_} steps, converged={m.converged_}, "
+          f"{m.n_relevance_} relevance vectors ({100 * m.n_relevance_ / ntr:.1f}%), "
+          f"bias kept={m.bias_relevant_}")
+    print(f"  log ML {h[0]:.1f} -> {h[-1]:.1f}, min step change {np.diff(h).min():.3g}")
+    print(f"  test RMSE vs noise-free truth per output: {np.round(rmse, 4)}")
+    print(f"  noise std true:      {np.round(noise, 4)}")
+    print(f"  noise std estimated: {np.round(1 / np.sqrt(m.beta_), 4)}")
+    print(f"  output std:          {np.round(Ytr.std(0), 3)}")
+    t = time.perf_counter()
+    for _ in range(10):
+        m.predict(Xte)
+    dt = (time.perf_counter() - t) / 10
+    print(f"  predict: {nte / dt:.0f} frames/s")
+
+    # Encoding end to end on a turning walk (heading through +-180 degrees several times).
+    a_tr, x_tr = turning_walk(800, 3.0, 0.9 * np.pi, seed=0)
+    a_te, x_te = turning_walk(500, 2.0, -2.0, seed=1)
+    for enc in ("raw", "heading", "sincos", "torso6d"):
+        p = PosePCA(variance=0.90, encoding=enc).fit(a_tr)
+        Z = p.transform(a_tr)
+        rec = p.inverse_transform(Z)
+        r = MVRVM(width=0.7).fit(x_tr, Z)
+        est = p.inverse_transform(r.predict(x_te))
+        print(f"turning walk, encoding {enc:8s}: M={p.n_components_}, PCA recon "
+              f"mean {mean_rms_deg(rec, a_tr):.2f} heading {heading_rms_deg(rec, a_tr):.2f} deg;"
+              f" MVRVM test mean {mean_rms_deg(est, a_te):.2f} heading "
+              f"{heading_rms_deg(est, a_te):.2f} deg ({r.n_relevance_} RVs)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,565 @@
+"""Multivariate Relevance Vector Machine (Sun et al. 2006 section 3; Thayananthan et al. 2006).
+
+Model (eqs. 2-3): y = W phi(x) + xi, phi(x) = [1, G(x, x_1), ..., G(x, x_N)] with a Gaussian
+kernel G centred on the training inputs, xi ~ N(0, diag(sigma_1^2, ..., sigma_M^2)). One ARD
+precision alpha_i per basis function is shared by the M outputs, so all outputs keep the same
+relevance set, and each output m has its own noise precision beta_m = 1 / sigma_m^2.
+
+Prior, and why it avoids the polynomial
+---------------------------------------
+With the usual prior w_mi ~ N(0, 1/alpha_i) and a separate beta_m, output m's marginal
+covariance C_m = beta_m^-1 I + Phi A^-1 Phi^T differs per output, the sparsity factor s_im
+differs per output, and the stationary point of the marginal likelihood in alpha_i is the root
+of a polynomial of degree 2M - 1. We instead put the prior on the weights *in units of each
+output's noise*:
+
+    w_mi ~ N(0, sigma_m^2 / alpha_i)          (noise-scaled ARD prior)
+
+which is the same as whitening output m by its noise std (y_m / sigma_m has unit noise and
+prior precision alpha_i on its weights), so that after whitening a common beta = 1 holds.
+Then y_m ~ N(0, sigma_m^2 C) with ONE matrix C = I + Phi A^-1 Phi^T for all outputs, and:
+
+* the posterior of w_m is N(mu_m, sigma_m^2 Sigma), Sigma = (A + Phi^T Phi)^-1, mu = Sigma Phi^T Y:
+  a single Sigma serves every output and does not depend on the betas;
+* s_i is common to all outputs; the quality factors q_im are per output; the marginal
+  likelihood as a function of alpha_i alone is
+      l(alpha_i) = M/2 log(alpha_i / (alpha_i + s_i)) + 1/2 sum_m beta_m q_im^2 / (alpha_i + s_i)
+  whose maximiser is closed-form (the multivariate form of Tipping & Faul's eq. 20):
+      alpha_i = M s_i^2 / (sum_m beta_m q_im^2 - M s_i)   if the denominator is > 0, else inf;
+* beta_m = N / (y_m^T C^-1 y_m) is closed-form too, and costs O(K M) per step because Sigma,
+  mu, s and q do not depend on beta.
+
+So every step of the sequential algorithm (add / re-estimate / delete one basis function, then
+re-estimate the betas) exactly maximises the marginal likelihood over the variables it
+touches: the log marginal likelihood is non-decreasing. The price is a modelling assumption:
+alpha_i measures a basis function's relevance relative to each output's noise level (its
+signal-to-noise ratio) rather than in each output's raw units. That is what one wants for PCA
+pose codes of very different variances, and makes the fit invariant to rescaling any output.
+
+Algorithm (Tipping & Faul 2003): start from the single best basis function; at each step
+evaluate the change in log marginal likelihood of the best action for every one of the N + 1
+candidates from s_i, q_im, take the best, and update Sigma, mu and the factors S_i, Q_im of
+all candidates by rank-one formulas (Tipping & Faul, appendix). A periodic full refresh by
+Cholesky removes drift. Numerics are module-level functions below.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+from scipy.linalg import cho_solve, cholesky, solve_triangular
+
+_LOG2PI = np.log(2.0 * np.pi)
+
+
+# --------------------------------------------------------------------------- kernels
+def squared_distances(A, B):
+    """Squared Euclidean distances, ``A (n, d)``, ``B (m, d)`` -> ``(n, m)``, clipped >= 0."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    d2 = (A * A).sum(1)[:, None] + (B * B).sum(1)[None, :] - 2.0 * (A @ B.T)
+    return np.maximum(d2, 0.0)
+
+
+def rbf_kernel(A, B, width):
+    """Gaussian kernel G(a, b) = exp(-||a - b||^2 / (2 width^2)), ``(n, d), (m, d) -> (n, m)``."""
+    return np.exp(-squared_distances(A, B) / (2.0 * width * width))
+
+
+def median_distance(X, max_points=500, seed=0):
+    """Median pairwise distance of (a subsample of) the rows of ``X (N, d)``: default width."""
+    X = np.asarray(X, dtype=float)
+    if len(X) > max_points:
+        X = X[np.random.default_rng(seed).choice(len(X), max_points, replace=False)]
+    d2 = squared_distances(X, X)[np.triu_indices(len(X), 1)]
+    med = float(np.sqrt(np.median(d2))) if d2.size else 1.0
+    return med if med > 0 else 1.0
+
+
+def design_matrix(X, centres, width, bias=True):
+    """Phi of eq. 3 evaluated at ``X (n, d)`` for basis centres ``(K, d)`` -> ``(n, K + bias)``;
+    column 0 is the constant basis function when ``bias``."""
+    K = rbf_kernel(X, centres, width)
+    return np.concatenate([np.ones((len(K), 1)), K], axis=1) if bias else K
+
+
+# --------------------------------------------------------------------------- linear algebra
+def posterior_statistics(G_AA, alpha, PhiTY_A):
+    """Posterior of the weights for an active set, by Cholesky.
+
+    Parameters
+    ----------
+    G_AA : ndarray ``(K, K)``, Phi_A^T Phi_A.
+    alpha : ndarray ``(K,)``, ARD precisions of the active basis functions.
+    PhiTY_A : ndarray ``(K, M)``, Phi_A^T Y.
+
+    Returns
+    -------
+    Sigma : ``(K, K)`` = (A + Phi_A^T Phi_A)^-1 (posterior covariance of w_m over sigma_m^2).
+    mu : ``(K, M)`` = Sigma Phi_A^T Y, the posterior means (columns are outputs).
+    L : ``(K, K)`` lower Cholesky factor of Sigma^-1.
+    logdet_C : float, log|C| = log|Sigma^-1| - sum(log alpha), C = I + Phi A^-1 Phi^T.
+    """
+    P = G_AA + np.diag(alpha)
+    try:
+        L = cholesky(P, lower=True)
+    except np.linalg.LinAlgError:  # nearly collinear basis: a tiny relative jitter
+        L = cholesky(P + 1e-10 * np.trace(P) / len(P) * np.eye(len(P)), lower=True)
+    Linv = solve_triangular(L, np.eye(len(P)), lower=True)
+    Sigma = Linv.T @ Linv
+    mu = cho_solve((L, True), PhiTY_A)
+    logdet_C = 2.0 * np.sum(np.log(np.diag(L))) - np.sum(np.log(alpha))
+    return Sigma, mu, L, logdet_C
+
+
+def sparsity_quality_factors(G_diag, G_cA, PhiTY, L, mu):
+    """S_i = phi_i^T C^-1 phi_i and Q_im = phi_i^T C^-1 y_m for every candidate, from scratch.
+
+    Uses C^-1 = I - Phi_A Sigma Phi_A^T (Woodbury, unit noise after whitening).
+
+    Parameters
+    ----------
+    G_diag : ``(Nc,)`` phi_i^T phi_i;  G_cA : ``(Nc, K)`` Phi^T Phi_A;  PhiTY : ``(Nc, M)``;
+    L : ``(K, K)`` Cholesky factor of Sigma^-1;  mu : ``(K, M)``.
+
+    Returns
+    -------
+    S : ``(Nc,)``, Q : ``(Nc, M)``.
+    """
+    Z = solve_triangular(L, G_cA.T, lower=True)
+    return G_diag - np.sum(Z * Z, axis=0), PhiTY - G_cA @ mu
+
+
+def sparsity_from_S(S, Q, alpha):
+    """Tipping & Faul eq. 23: s_i, q_im with basis i left out of C.
+
+    ``alpha (Nc,)`` is inf for basis functions not in the model (then s = S, q = Q).
+    Returns ``s (Nc,)``, ``q (Nc, M)``.
+    """
+    s = S.copy()
+    q = Q.copy()
+    act = np.isfinite(alpha)
+    f = alpha[act] / (alpha[act] - S[act])
+    s[act] = f * S[act]
+    q[act] = f[:, None] * Q[act]
+    return s, q
+
+
+def optimal_alpha(s, q2, M):
+    """Closed-form maximiser of l(alpha) for the noise-scaled prior.
+
+    Parameters
+    ----------
+    s : ``(n,)`` sparsity factors; q2 : ``(n,)`` sum_m beta_m q_im^2; M : number of outputs.
+
+    Returns
+    -------
+    ``(n,)``: M s^2 / (q2 - M s) where q2 > M s (the basis is relevant), else inf.
+    """
+    theta = q2 - M * s
+    with np.errstate(divide="ignore"):
+        return np.where(theta > 0, M * s * s / np.where(theta > 0, theta, 1.0), np.inf)
+
+
+def alpha_log_likelihood(alpha, s, q2, M):
+    """l(alpha_i): basis i's part of the log marginal likelihood (0 when alpha_i = inf).
+
+    l = M/2 log(alpha / (alpha + s)) + 1/2 q2 / (alpha + s), elementwise on ``(n,)`` arrays.
+    """
+    alpha, s, q2 = np.broadcast_arrays(np.asarray(alpha, dtype=float), s, q2)
+    out = np.zeros(alpha.shape)
+    fin = np.isfinite(alpha)
+    a, ss = alpha[fin], s[fin]
+    out[fin] = 0.5 * (-M * np.log1p(ss / a) + q2[fin] / (a + ss))
+    return out
+
+
+def noise_precisions(N, yTy, PhiTY_A, mu, floor=1e-12):
+    """beta_m = N / (y_m^T C^-1 y_m), with y^T C^-1 y = y^T y - (Phi_A^T y)^T mu (closed form).
+
+    Returns ``beta (M,)`` and ``yCy (M,)``.
+    """
+    yCy = yTy - np.sum(PhiTY_A * mu, axis=0)
+    yCy = np.maximum(yCy, floor * np.maximum(yTy, 1e-300))
+    return N / yCy, yCy
+
+
+def log_marginal_likelihood(N, yCy, logdet_C, beta):
+    """log p(Y | alpha, beta) = sum_m log N(y_m | 0, beta_m^-1 C).
+
+    Parameters
+    ----------
+    N : number of training examples; yCy : ``(M,)`` y_m^T C^-1 y_m; logdet_C : log|C|;
+    beta : ``(M,)`` noise precisions.
+    """
+    M = len(beta)
+    return float(-0.5 * N * M * _LOG2PI + 0.5 * N * np.sum(np.log(beta))
+                 - 0.5 * M * logdet_C - 0.5 * np.sum(beta * yCy))
+
+
+# --------------------------------------------------------------------------- estimator
+class MVRVM:
+    """Multivariate RVM regression with one relevance set shared by all outputs.
+
+    Parameters
+    ----------
+    kernel : "rbf" or callable ``k(A (n, d), B (m, d)) -> (n, m)``
+    width : float or None
+        Gaussian kernel width: G = exp(-||x - x'||^2 / (2 width^2)). None: the median pairwise
+        distance of the training inputs. See ``select_width`` for choosing it by validation.
+    gamma : float or None
+        Alternative to ``width``: G = exp(-gamma ||x - x'||^2) (overrides ``width``).
+    bias : bool, default True
+        Include the constant basis function of eq. 3 as a candidate.
+    max_iter : int, default 5000
+        Maximum number of sequential updates.
+    tol : float, default 1e-3
+        Converged when no single step (adding, re-estimating or deleting any one basis
+        function) would raise the log marginal likelihood by more than ``tol`` nats. (Tipping
+        & Faul's test on changes of log alpha keeps re-estimating for thousands of steps that
+        each gain less than 1e-5 nats and change no prediction.)
+    refresh_every : int, default 200
+        Recompute Sigma and the factors from scratch (Cholesky) every so many steps.
+    align_tol : float, default 1e-3
+        Never add a basis function whose cosine with an active one exceeds 1 - align_tol
+        (near-duplicate training inputs make Sigma^-1 singular without adding information).
+    verbose : bool
+
+    Attributes
+    ----------
+    relevance_vectors_ : ndarray of int ``(R,)``, indices of kept training examples, sorted.
+    relevance_X_ : ndarray ``(R, d)``, those training inputs.
+    n_relevance_ : int, R.
+    bias_relevant_ : bool, whether the constant basis function was kept.
+    weights_ : ndarray ``(M, 1 + R)``, W restricted to the kept basis; column 0 multiplies the
+        constant basis function (0 if it was pruned), column 1 + j multiplies
+        G(x, relevance_X_[j]). ``predict(X) = Phi(X) @ weights_.T``.
+    alpha_ : ndarray ``(1 + R,)``, ARD precisions in the same layout (inf for a pruned bias).
+    beta_ : ndarray ``(M,)``, noise precisions 1 / sigma_m^2.
+    sigma_ : ndarray ``(1 + R, 1 + R)``, Sigma: the weights of output m have posterior
+        covariance sigma_ / beta_[m].
+    width_ : float, kernel width used (nan for a callable kernel).
+    log_marginal_likelihood_history_ : ndarray ``(n_iter_ + 1,)``, after each step.
+    log_marginal_likelihood_ : float.
+    n_iter_ : int;  converged_ : bool;  fit_seconds_ : float.
+    """
+
+    def __init__(self, kernel="rbf", width=None, gamma=None, bias=True, max_iter=5000,
+                 tol=1e-3, refresh_every=200, align_tol=1e-3, verbose=False):
+        self.kernel = kernel
+        self.width = width
+        self.gamma = gamma
+        self.bias = bias
+        self.max_iter = max_iter
+        self.tol = tol
+        self.refresh_every = refresh_every
+        self.align_tol = align_tol
+        self.verbose = verbose
+
+    # ----------------------------------------------------------------- helpers
+    def _check_params(self):
+        if not (self.kernel == "rbf" or callable(self.kernel)):
+            raise ValueError(f"kernel must be 'rbf' or a callable, got {self.kernel!r}")
+        if self.width is not None and not self.width > 0:
+            raise ValueError(f"width must be > 0, got {self.width!r}")
+        if self.gamma is not None and not self.gamma > 0:
+            raise ValueError(f"gamma must be > 0, got {self.gamma!r}")
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter must be >= 1, got {self.max_iter!r}")
+
+    def _kernel(self, A, B):
+        if callable(self.kernel):
+            return self.kernel(A, B)
+        return rbf_kernel(A, B, self.width_)
+
+    def _phi(self, X, centres, bias):
+        K = self._kernel(X, centres)
+        return np.concatenate([np.ones((len(K), 1)), K], axis=1) if bias else K
+
+    # ----------------------------------------------------------------- fit
+    def fit(self, X, Y):
+        """Learn the relevance set, weights and noise levels.
+
+        Parameters
+        ----------
+        X : array_like ``(N, d)`` inputs (feature vectors).
+        Y : array_like ``(N, M)`` or ``(N,)`` targets (pose codes).
+        """
+        t0 = time.perf_counter()
+        self._check_params()
+        X = np.asarray(X, dtype=float)
+        Y = np.asarray(Y, dtype=float)
+        self._y_1d = Y.ndim == 1
+        if Y.ndim == 1:
+            Y = Y[:, None]
+        if X.ndim != 2 or len(X) != len(Y) or len(X) < 2:
+            raise ValueError(f"expected X (N, d) and Y (N, M) with N >= 2, got {X.shape}, {Y.shape}")
+        N, M = Y.shape
+        if callable(self.kernel):
+            self.width_ = float("nan")
+        elif self.gamma is not None:
+            self.width_ = float(np.sqrt(0.5 / self.gamma))
+        else:
+            self.width_ = float(self.width) if self.width is not None else median_distance(X)
+
+        # Candidates: column 0 the bias (if any), then one kernel column per training input.
+        Phi = self._phi(X, X, self.bias)
+        off = 1 if self.bias else 0
+        G = Phi.T @ Phi                      # (Nc, Nc), all the data the algorithm needs
+        PhiTY = Phi.T @ Y                    # (Nc, M)
+        del Phi
+        G_diag = np.diag(G).copy()
+        G_sqrt = np.sqrt(np.maximum(G_diag, 1e-300))
+        yTy = np.sum(Y * Y, axis=0)
+        Nc = len(G)
+
+        # Initial noise: 10% of each output's variance (Tipping & Faul); outputs with zero
+        # variance get a tiny noise instead of a division by zero.
+        var = np.var(Y, axis=0)
+        beta = 1.0 / np.maximum(0.1 * var, 1e-12 * np.maximum(yTy / N, 1e-300))
+
+        # Initial basis: the largest beta-weighted normalised projection.
+        proj = (beta * PhiTY**2).sum(1) / G_diag
+        i0 = int(np.argmax(proj))
+        q2_0 = proj[i0] * G_diag[i0]
+        a0 = optimal_alpha(np.array([G_diag[i0]]), np.array([q2_0]), M)[0]
+        if not np.isfinite(a0):
+            a0 = M * G_diag[i0] ** 2 / max(1e-3 * q2_0, 1e-300)
+
+        alpha = np.full(Nc, np.inf)
+        alpha[i0] = a0
+        act = [i0]
+        maxcos = np.abs(G[:, i0]) / (G_sqrt * G_sqrt[i0])
+
+        def refresh():
+            A = np.array(act)
+            Sigma, mu, L, logdet_C = posterior_statistics(G[np.ix_(A, A)], alpha[A], PhiTY[A])
+            S, Q = sparsity_quality_factors(G_diag, G[:, A], PhiTY, L, mu)
+            return Sigma, mu, S, Q, logdet_C
+
+        Sigma, mu, S, Q, logdet_C = refresh()
+        GA = G[:, act].copy()              # (Nc, K) columns of the active basis
+        beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu)
+        history = [log_marginal_likelihood(N, yCy, logdet_C, beta)]
+        converged = False
+        it = 0
+        while it < self.max_iter:
+            it += 1
+            s, q = sparsity_from_S(S, Q, alpha)
+            q2 = (q * q) @ beta
+            a_new = optimal_alpha(s, q2, M)
+            is_act = np.isfinite(alpha)
+            l_old = alpha_log_likelihood(alpha, s, q2, M)
+            l_new = alpha_log_likelihood(a_new, s, q2, M)
+            delta = l_new - l_old
+            # actions that are not allowed: re-adding near-duplicates, deleting the last one
+            addable = ~is_act & np.isfinite(a_new) & (maxcos < 1.0 - self.align_tol)
+            delta[~is_act & ~addable] = -np.inf
+            deleting = is_act & ~np.isfinite(a_new)
+            if len(act) == 1:
+                delta[deleting] = -np.inf
+            j = int(np.argmax(delta))
+            if not delta[j] > self.tol:
+                # No single add / re-estimate / delete step gains more than tol nats: converged.
+                # Confirm on exact statistics (a refresh removes rank-one drift).
+                Sigma, mu, S, Q, logdet_C = refresh()
+                beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu)
+                history.append(log_marginal_likelihood(N, yCy, logdet_C, beta))
+                converged = True
+                break
+
+            if np.isfinite(alpha[j]) and np.isfinite(a_new[j]):      # re-estimate
+                k = act.index(j)
+                Sk = Sigma[:, k].copy()
+                mk = mu[k].copy()
+                kappa = 1.0 / (Sigma[k, k] + 1.0 / (a_new[j] - alpha[j]))
+                Sigma -= kappa * np.outer(Sk, Sk)
+                mu -= kappa * np.outer(Sk, mk)
+                e = GA @ Sk
+                S += kappa * e * e
+                Q += kappa * np.outer(e, mk)
+                logdet_C += np.log1p(s[j] / a_new[j]) - np.log1p(s[j] / alpha[j])
+                alpha[j] = a_new[j]
+            elif np.isfinite(alpha[j]):                              # delete
+                k = act.index(j)
+                Sk = Sigma[:, k].copy()
+                mk = mu[k].copy()
+                skk = Sigma[k, k]
+                Sigma -= np.outer(Sk, Sk) / skk
+                mu -= np.outer(Sk, mk) / skk
+                e = GA @ Sk
+                S += e * e / skk
+                Q += np.outer(e, mk) / skk
+                logdet_C -= np.log1p(s[j] / alpha[j])
+                Sigma = np.delete(np.delete(Sigma, k, 0), k, 1)
+                mu = np.delete(mu, k, 0)
+                GA = np.delete(GA, k, 1)
+                act.pop(k)
+                alpha[j] = np.inf
+                maxcos = np.max(np.abs(GA) / G_sqrt[:, None] / G_sqrt[act][None, :], axis=1)
+            else:                                                    # add
+                sii = 1.0 / (a_new[j] + S[j])
+                mi = sii * Q[j]
+                v = Sigma @ GA[j]           # Sigma Phi_A^T phi_j
+                ej = G[:, j] - GA @ v       # Phi^T (I - Phi_A Sigma Phi_A^T) phi_j
+                K = len(act)
+                Sn = np.empty((K + 1, K + 1))
+                Sn[:K, :K] = Sigma + sii * np.outer(v, v)
+                Sn[:K, K] = Sn[K, :K] = -sii * v
+                Sn[K, K] = sii
+                Sigma = Sn
+                mu = np.vstack([mu - np.outer(v, mi), mi])
+                S -= sii * ej * ej
+                Q -= np.outer(ej, mi)
+                logdet_C += np.log1p(s[j] / a_new[j])   # |C| grows by (1 + s/alpha)
+                GA = np.concatenate([GA, G[:, [j]]], axis=1)
+                act.append(j)
+                alpha[j] = a_new[j]
+                maxcos = np.maximum(maxcos, np.abs(G[:, j]) / (G_sqrt * G_sqrt[j]))
+
+            if self.refresh_every and it % self.refresh_every == 0:
+                Sigma, mu, S, Q, logdet_C = refresh()
+            beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu)
+            history.append(log_marginal_likelihood(N, yCy, logdet_C, beta))
+            if self.verbose and it % 100 == 0:
+                print(f"MVRVM it {it}: K={len(act)} logML={history[-1]:.6g}")
+
+        if not converged:
+            warnings.warn(f"MVRVM did not converge in max_iter={self.max_iter} steps; "
+                          "raise max_iter or tol", RuntimeWarning, stacklevel=2)
+            Sigma, mu, S, Q, logdet_C = refresh()
+            beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu)
+
+        self._store(X, np.array(act), alpha, Sigma, mu, beta, off, M)
+        self.log_marginal_likelihood_history_ = np.array(history)
+        self.log_marginal_likelihood_ = log_marginal_likelihood(N, yCy, logdet_C, beta)
+        self.n_iter_ = it
+        self.converged_ = converged
+        self.fit_seconds_ = time.perf_counter() - t0
+        return self
+
+    def _store(self, X, act, alpha, Sigma, mu, beta, off, M):
+        """Lay the learned state out as [bias, relevance vectors sorted by index]."""
+        order = np.argsort(act)
+        act, Sigma, mu = act[order], Sigma[np.ix_(order, order)], mu[order]
+        has_bias = bool(off and act.size and act[0] == 0)
+        rv_pos = np.arange(1 if has_bias else 0, len(act))
+        R = len(rv_pos)
+        self.bias_relevant_ = has_bias
+        self.relevance_vectors_ = act[rv_pos] - off
+        self.relevance_X_ = X[self.relevance_vectors_].copy()
+        self.n_relevance_ = R
+        lay = np.arange(len(act)) + (0 if has_bias else 1)  # position in the [bias, rv] layout
+        W = np.zeros((M, 1 + R))
+        W[:, lay] = mu.T
+        self.weights_ = W
+        a = np.full(1 + R, np.inf)
+        a[lay] = alpha[act]
+        self.alpha_ = a
+        sg = np.zeros((1 + R, 1 + R))
+        sg[np.ix_(lay, lay)] = Sigma
+        self.sigma_ = sg
+        self.beta_ = np.asarray(beta, dtype=float).copy()
+
+    # ----------------------------------------------------------------- predict
+    def design(self, X):
+        """Phi(X) ``(n, 1 + R)`` on the kept basis: [1, G(x, relevance_X_[0]), ...]."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return self._phi(X, self.relevance_X_, True)
+
+    def predict(self, X, return_std=False):
+        """Predictive mean W phi(x) (eq. 2), optionally the predictive std.
+
+        Parameters
+        ----------
+        X : array_like ``(n, d)``.
+        return_std : bool
+            Also return ``std (n, M)``: sqrt(sigma_m^2 (1 + phi^T Sigma phi)).
+
+        Returns
+        -------
+        mean ``(n, M)`` (``(n,)`` if fitted on 1-D targets), and std of the same shape.
+        """
+        P = self.design(X)
+        mean = P @ self.weights_.T
+        if not return_std:
+            return mean[:, 0] if getattr(self, "_y_1d", False) else mean
+        v = 1.0 + np.einsum("ij,jk,ik->i", P, self.sigma_, P)
+        std = np.sqrt(v[:, None] / self.beta_[None, :])
+        if getattr(self, "_y_1d", False):
+            return mean[:, 0], std[:, 0]
+        return mean, std
+
+    # ----------------------------------------------------------------- state
+    def to_arrays(self, prefix="mvrvm_"):
+        """Learned state as a dict of numpy arrays (for ``allow_pickle=False`` model files)."""
+        if callable(self.kernel):
+            raise ValueError("to_arrays: a callable kernel cannot be stored; use kernel='rbf'")
+        return {prefix + "width": np.array(self.width_),
+                prefix + "relevance_vectors": self.relevance_vectors_,
+                prefix + "relevance_X": self.relevance_X_,
+                prefix + "weights": self.weights_, prefix + "alpha": self.alpha_,
+                prefix + "beta": self.beta_, prefix + "sigma": self.sigma_}
+
+    @classmethod
+    def from_arrays(cls, arrays, prefix="mvrvm_"):
+        """Inverse of ``to_arrays`` (predicts identically); raises KeyError on a missing array."""
+        m = cls(width=float(arrays[prefix + "width"]))
+        m.width_ = float(arrays[prefix + "width"])
+        m.relevance_vectors_ = np.asarray(arrays[prefix + "relevance_vectors"], dtype=int)
+        m.relevance_X_ = np.asarray(arrays[prefix + "relevance_X"], dtype=float)
+        m.n_relevance_ = len(m.relevance_vectors_)
+        m.weights_ = np.asarray(arrays[prefix + "weights"], dtype=float)
+        m.alpha_ = np.asarray(arrays[prefix + "alpha"], dtype=float)
+        m.bias_relevant_ = bool(np.isfinite(m.alpha_[0]))
+        m.beta_ = np.asarray(arrays[prefix + "beta"], dtype=float)
+        m.sigma_ = np.asarray(arrays[prefix + "sigma"], dtype=float)
+        m._y_1d = False
+        return m
+
+
+def select_width(X, Y, widths, val_fraction=0.25, split="random", random_state=0, **params):
+    """Choose the kernel width by hold-out validation.
+
+    Parameters
+    ----------
+    X : ``(N, d)``;  Y : ``(N, M)``.
+    widths : sequence of float, candidate widths.
+    val_fraction : float in (0, 1), share of examples held out.
+    split : "random" (a seeded permutation) or "tail" (the last examples: for time series,
+        where neighbouring frames are near-duplicates and a random split flatters small widths).
+    random_state : int seed for "random".
+    **params : passed on to ``MVRVM`` (e.g. ``max_iter``).
+
+    Returns
+    -------
+    best_width : float, the width with the lowest validation RMSE.
+    scores : list of dicts ``{"width", "val_rmse", "n_relevance"}``, one per width; val_rmse
+        is sqrt(mean over examples and outputs of the squared error), which for unwhitened
+        PosePCA codes is the angle-space RMS error of the encoding.
+    """
+    X = np.asarray(X, dtype=float)
+    Y = np.asarray(Y, dtype=float)
+    if Y.ndim == 1:
+        Y = Y[:, None]
+    N = len(X)
+    n_val = int(round(val_fraction * N))
+    if not 0 < n_val < N:
+        raise ValueError(f"val_fraction={val_fraction} leaves no training or no validation data")
+    if split == "random":
+        perm = np.random.default_rng(random_state).permutation(N)
+    elif split == "tail":
+        perm = np.arange(N)
+    else:
+        raise ValueError(f"split must be 'random' or 'tail', got {split!r}")
+    tr, va = perm[:N - n_val], perm[N - n_val:]
+    scores = []
+    for w in widths:
+        m = MVRVM(width=float(w), **params).fit(X[tr], Y[tr])
+        err = m.predict(X[va]) - Y[va]
+        scores.append({"width": float(w), "val_rmse": float(np.sqrt(np.mean(err**2))),
+                       "n_relevance": int(m.n_relevance_)})
+    best = min(scores, key=lambda r: r["val_rmse"])
+    return best["width"], scores
