@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from voxpose_core.camera import Camera
 from voxpose_core.errors import RigError
@@ -252,3 +254,21 @@ def test_in_view_refuses_points_behind_and_folded():
     uv = strong.project(far)[0]
     assert 0 <= uv[0] < 640 and 0 <= uv[1] < 480  # folded into the image ...
     assert not in_view(strong, far)[0]           # ... but not in view
+
+
+# ------------------------------------------------------------------------------ properties
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(D=st.lists(finite, min_size=5, max_size=5),
+       t=st.lists(finite, min_size=3, max_size=3),
+       f=st.floats(min_value=1e-3, max_value=1e6),
+       c=st.lists(finite, min_size=2, max_size=2))
+def test_yaml_round_trip_any_finite_numbers(D, t, f, c):
+    cam = circular_rig(1)[0]
+    K = [[f, 0, c[0]], [0, f, c[1]], [0, 0, 1]]
+    rig = Rig([Camera("c", 10, 10, K, D, cam.R, t)])
+    back = rig_from_yaml_text(rig_to_yaml_text(rig))
+    for name in "KDRt":
+        assert np.array_equal(getattr(back[0], name), getattr(rig[0], name))
