@@ -169,7 +169,7 @@ def parse_noise_spec(spec: str | None) -> list:
         if not sep:
             raise VoxposeError(f"noise spec: '{item}' is not name=value")
         parts = value.split(":")
-        if key in ("salt", "pepper", "saltpepper"):
+        if key in ("salt", "saltpepper"):  # both ways: salt AND pepper
             rate = _number(key, parts[0])
             if rate > 1:
                 raise VoxposeError(f"noise spec: '{key}' is a probability, got {parts[0]}")
