@@ -341,9 +341,11 @@ def save_rig(rig: Rig, path) -> None:
 
 
 # --------------------------------------------------------------------------- synthetic rigs
-# Defaults of circular_rig, chosen so that a 2.0 m subject standing anywhere within 1 m of the
-# centre with its arms out (a vertical cylinder of radius 1.5 m, floor to 2.1 m) lies inside
-# every 640x480 image with a margin: see tests/test_rig.py::test_circular_rig_sees_subject_volume.
+# Defaults of circular_rig, chosen so that a 1.75-2.0 m subject standing anywhere within 1 m of
+# the centre with its arms out is inside every 640x480 image with a margin: the body cylinder
+# (radius 1.25 m, floor to 2.1 m) and the arm disc (radius 2.0 m, 1.0 to 1.8 m high) are at least
+# 52 px inside each image edge for 4 to 12 cameras (tests/test_rig.py asserts 40 px). Cameras 2 m
+# up looking slightly down (14 deg) see the feet and the head of a subject close to them.
 CIRCULAR_RADIUS = 4.0          # m, camera distance from the vertical axis through the target
 CIRCULAR_HEIGHT = 2.0          # m, camera height above the floor (looking slightly down)
 CIRCULAR_TARGET = (0.0, 0.0, 1.0)   # centre of the capture volume, about the subject's hip height
@@ -365,6 +367,9 @@ def circular_rig(n: int = 6, radius: float = CIRCULAR_RADIUS,
     Camera ``i`` stands at azimuth ``phase + 2 pi i / n`` (camera 0 on the +x axis by default),
     ``radius`` metres from the vertical axis through ``target``, at ``camera_height`` above the
     floor (z = 0), optical axis through ``target``, image x axis horizontal (no roll).
+    With the defaults (6 cameras, 4 m, 2 m high, target (0, 0, 1), 640x480, 70 deg horizontal
+    field of view, f = 457 px) a 2 m subject anywhere within 1 m of the centre, arms out, is
+    fully inside every image with more than 50 px to spare.
 
     Parameters
     ----------
