@@ -284,3 +284,17 @@ def test_render_module_agrees_if_present(person_rig):
     ours = render(cams, centres, A)
     for a, b in zip(theirs, ours):
         assert np.mean((a > 0) != (b > 0)) < 1e-3
+
+
+@pytest.mark.parametrize("min_views", [None, 5])
+def test_adaptive_window_equals_a_plain_carver(person_rig, min_views):
+    """The sliced volume LUTs give exactly what a Carver on the same window gives."""
+    cams = person_rig
+    sils = render(cams, *person(offset=(0.2, -0.1, 0.0)))
+    ac = AdaptiveCarver(cams, [[-2.0, -2.0, 0.0], [2.0, 2.0, 2.3]], min_views=min_views)
+    ac.carve(sils)
+    g = ac.carve(sils)  # second frame: the tracked window, sliced from the volume LUTs
+    assert ac._volume_luts is not None
+    ref = Carver(cams, g.origin, g.voxel_size, g.shape, min_views=min_views).carve(sils)
+    assert np.array_equal(g.occupancy, ref.occupancy)
+    assert np.allclose(g.origin, ref.origin)

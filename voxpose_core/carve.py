@@ -75,21 +75,27 @@ def projection_lut(camera: Camera, origin, voxel_size: float, shape,
         ``-1`` where the centre is behind the camera or outside the image.
     """
     shape = tuple(int(n) for n in shape)
-    xs, ys, zs = lattice_centres(origin, voxel_size, shape)
+    axes = lattice_centres(origin, voxel_size, shape)
+    # X_cam = R X + t is separable over the lattice axes: sum three broadcast outer terms
+    # instead of a (N, 3) @ (3, 3) product over a meshgrid (about 10x faster, no (N, 3) array)
+    cols = [camera.R[:, a][:, None] * axes[a][None, :] for a in range(3)]  # (3, n_a) each
     nyz = shape[1] * shape[2]
+    yz = (cols[1][:, :, None] + cols[2][:, None, :]).reshape(3, nyz) + camera.t[:, None]
     lut = np.empty(int(np.prod(shape)), dtype=np.int32)
-    # A chunk is a run of whole x-slabs, so the centres are built slab by slab without a meshgrid
-    # of the full grid.
-    yy, zz = np.meshgrid(ys, zs, indexing="ij")
-    slab = np.stack([np.zeros(nyz), yy.ravel(), zz.ravel()], axis=-1)
     slabs_per_chunk = max(1, chunk // max(nyz, 1))
+    K = camera.K
     for i0 in range(0, shape[0], slabs_per_chunk):
         i1 = min(shape[0], i0 + slabs_per_chunk)
-        pts = np.repeat(slab[None], i1 - i0, axis=0)
-        pts[..., 0] = xs[i0:i1, None]
+        xc, yc, zc = (cols[0][:, i0:i1, None] + yz[:, None, :]).reshape(3, -1)
+        # the same pinhole + plumb_bob model as Camera.project
         with np.errstate(all="ignore"):  # centres on the camera plane give inf, marked -1
-            uv, z = camera.project(pts.reshape(-1, 3), return_depth=True)
-        lut[i0 * nyz:i1 * nyz] = _pixel_index(uv, z, camera.width, camera.height)
+            x, y = xc / zc, yc / zc
+            if camera.has_distortion:
+                x, y = camera.distort_normalized(x, y)
+            u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+            v = K[1, 1] * y + K[1, 2]
+        lut[i0 * nyz:i1 * nyz] = _pixel_index(np.stack([u, v], axis=-1), zc, camera.width,
+                                              camera.height)
     return lut.reshape(shape)
 
 
@@ -429,15 +435,17 @@ class AdaptiveCarver:
         self._order = _OrderedCameras(len(self.cameras))
 
     # ------------------------------------------------------------------ set-up
-    def _setup_fine(self, height: float):
-        """Fix h, l, the window shape and the fine LUTs (precomputed over the volume if they fit)."""
+    def _setup_fine(self, height: float, precompute: bool = True):
+        """Fix h, l, the window shape and the fine LUTs (precomputed over the volume if they fit
+        and ``precompute``; the provisional first-frame set-up before the height is refined
+        projects its one window instead)."""
         self.height_ = float(height)
         self.voxel_size_ = self.height_ / self.divisions
         l = self.voxel_size_
         self.fine_origin, self.fine_shape = bounds_grid(self.capture_bounds, l)
         self.window_shape = tuple(int(n) for n in np.ceil(self.window_heights * self.divisions))
         n_vox = int(np.prod(self.fine_shape))
-        if n_vox * 4 * len(self.cameras) <= self.max_lut_bytes:
+        if precompute and n_vox * 4 * len(self.cameras) <= self.max_lut_bytes:
             self._volume_luts = [projection_lut(c, self.fine_origin, l, self.fine_shape)
                                  for c in self.cameras]
         else:
@@ -506,7 +514,8 @@ class AdaptiveCarver:
         if not blob.any():
             return None
         if self.height_ is None:
-            self._setup_fine(component_extent(blob, self.coarse_size)[2])
+            self._setup_fine(component_extent(blob, self.coarse_size)[2],
+                             precompute=not self.refine_height)
         idx = np.argwhere(blob)
         # centre of the blob's bounding box: with arms or legs out the box, not the mass, is
         # what the window must contain
