@@ -1,0 +1,179 @@
+"""Tests of voxpose_core.mvrvm: sparsity, generalisation, the marginal likelihood, noise levels."""
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize_scalar
+
+from voxpose_core import mvrvm as mv
+from voxpose_core.mvrvm import MVRVM, select_width
+
+NOISE = np.array([0.02, 0.1, 0.3])
+
+
+def sinc_problem(n, seed, noise=NOISE):
+    """Three outputs of one 1-D input: sinc, a shifted half-size sinc, a slow cosine."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-10, 10, (n, 1))
+    t = x[:, 0]
+    F = np.stack([np.sinc(t / np.pi), 0.5 * np.sinc((t - 2) / np.pi), np.cos(t / 2)], 1)
+    return x, F, F + rng.normal(0, 1, F.shape) * noise
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    X, F, Y = sinc_problem(400, seed=0)
+    return X, Y, MVRVM(width=1.5).fit(X, Y)
+
+
+def test_sparse_fit_generalises_to_the_noise_level(fitted):
+    X, Y, m = fitted
+    assert m.converged_
+    assert m.n_relevance_ < 0.15 * len(X)            # few relevance vectors (here ~10)
+    Xt, Ft, Yt = sinc_problem(1000, seed=1)
+    P = m.predict(Xt)
+    assert P.shape == (1000, 3)
+    rmse_true = np.sqrt(np.mean((P - Ft) ** 2, axis=0))   # against the noise-free function
+    rmse_noisy = np.sqrt(np.mean((P - Yt) ** 2, axis=0))  # against fresh noisy targets
+    assert np.all(rmse_true < 0.5 * NOISE)
+    assert np.all(rmse_noisy < 1.1 * NOISE)
+    assert np.all(rmse_noisy < 0.5 * Y.std(axis=0))
+
+
+def test_noise_precision_per_output_close_to_truth(fitted):
+    _, _, m = fitted
+    sigma = 1.0 / np.sqrt(m.beta_)
+    np.testing.assert_allclose(sigma, NOISE, rtol=0.15)
+
+
+def test_log_marginal_likelihood_non_decreasing(fitted):
+    _, _, m = fitted
+    h = m.log_marginal_likelihood_history_
+    assert len(h) == m.n_iter_ + 1 and h[-1] > h[0] + 100
+    # each step maximises over the variables it touches; only round-off may go backwards
+    assert np.diff(h).min() >= -1e-8 * np.abs(h).max()
+
+
+def _dense_log_ml(X, Y, m):
+    """sum_m log N(y_m | 0, sigma_m^2 (I + Phi_A A^-1 Phi_A^T)) from scratch, N x N."""
+    Phi = m.design(X)
+    keep = np.isfinite(m.alpha_)
+    C = np.eye(len(X)) + (Phi[:, keep] / m.alpha_[keep]) @ Phi[:, keep].T
+    _, logdet = np.linalg.slogdet(C)
+    Ci_Y = np.linalg.solve(C, Y)
+    N = len(X)
+    return sum(-0.5 * N * np.log(2 * np.pi / b) - 0.5 * logdet - 0.5 * b * Y[:, k] @ Ci_Y[:, k]
+               for k, b in enumerate(m.beta_)), C
+
+
+def test_tracked_likelihood_and_beta_match_a_dense_computation(fitted):
+    X, Y, m = fitted
+    ll, C = _dense_log_ml(X, Y, m)
+    assert m.log_marginal_likelihood_ == pytest.approx(ll, rel=1e-9, abs=1e-6)
+    assert m.log_marginal_likelihood_history_[-1] == pytest.approx(ll, rel=1e-9, abs=1e-6)
+    # beta_m is the closed-form maximiser N / (y_m^T C^-1 y_m)
+    yCy = np.einsum("nm,nm->m", Y, np.linalg.solve(C, Y))
+    np.testing.assert_allclose(m.beta_, len(X) / yCy, rtol=1e-8)
+
+
+def test_rank_one_updates_track_the_exact_statistics():
+    X, _, Y = sinc_problem(300, seed=2)
+    m = MVRVM(width=1.5, refresh_every=0).fit(X, Y)  # no periodic refresh: pure rank-one
+    h = m.log_marginal_likelihood_history_
+    # the last entry is recomputed by Cholesky, the one before it by the running updates
+    assert h[-1] == pytest.approx(h[-2], rel=1e-9, abs=1e-6)
+
+
+def test_predictions_are_W_phi_on_the_shared_kept_set(fitted):
+    X, Y, m = fitted
+    Xt = np.linspace(-12, 12, 57)[:, None]
+    R = m.n_relevance_
+    assert m.weights_.shape == (3, 1 + R) and m.alpha_.shape == (1 + R,)
+    assert m.relevance_vectors_.shape == (R,) and np.all(np.diff(m.relevance_vectors_) > 0)
+    np.testing.assert_array_equal(m.relevance_X_, X[m.relevance_vectors_])
+    d2 = (Xt[:, None, 0] - X[m.relevance_vectors_][None, :, 0]) ** 2
+    Phi = np.concatenate([np.ones((len(Xt), 1)), np.exp(-d2 / (2 * 1.5**2))], axis=1)  # eq. 3
+    np.testing.assert_allclose(m.predict(Xt), Phi @ m.weights_.T, atol=1e-12)       # eq. 2
+    # and W is the posterior mean (A + Phi_A^T Phi_A)^-1 Phi_A^T Y on that kept set
+    keep = np.isfinite(m.alpha_)
+    PA = m.design(X)[:, keep]
+    W = np.linalg.solve(np.diag(m.alpha_[keep]) + PA.T @ PA, PA.T @ Y)
+    np.testing.assert_allclose(m.weights_[:, keep], W.T, rtol=1e-6, atol=1e-9)
+
+
+def test_one_relevance_set_is_shared_and_smaller_than_separate_sets():
+    # output 0 lives on x < 0, output 1 on x > 0: a shared set must cover both halves
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-10, 10, (300, 1))
+    t = x[:, 0]
+    F = np.stack([np.where(t < 0, np.sin(2 * t), 0.0), np.where(t > 0, np.sin(2 * t), 0.0),
+                  np.sin(2 * t)], 1)
+    Y = F + rng.normal(0, 0.05, F.shape)
+    joint = MVRVM(width=0.8).fit(x, Y)
+    single = [MVRVM(width=0.8).fit(x, Y[:, k]) for k in range(3)]
+    rv = x[joint.relevance_vectors_, 0]
+    assert (rv < 0).sum() >= 3 and (rv > 0).sum() >= 3
+    # one set serves all three outputs, smaller than the three separate sets together
+    assert joint.n_relevance_ < sum(s.n_relevance_ for s in single)
+    Xt = np.linspace(-9.5, 9.5, 400)[:, None]
+    Ft = np.stack([np.where(Xt[:, 0] < 0, np.sin(2 * Xt[:, 0]), 0.0),
+                   np.where(Xt[:, 0] > 0, np.sin(2 * Xt[:, 0]), 0.0), np.sin(2 * Xt[:, 0])], 1)
+    assert np.sqrt(np.mean((joint.predict(Xt) - Ft) ** 2)) < 0.1
+
+
+def test_output_scale_invariance_of_the_noise_scaled_prior():
+    X, _, Y = sinc_problem(250, seed=3)
+    a = MVRVM(width=1.5).fit(X, Y)
+    c = np.array([1000.0, 1.0, 0.001])
+    b = MVRVM(width=1.5).fit(X, Y * c)
+    np.testing.assert_array_equal(a.relevance_vectors_, b.relevance_vectors_)
+    Xt = np.linspace(-10, 10, 50)[:, None]
+    np.testing.assert_allclose(b.predict(Xt) / c, a.predict(Xt), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(b.beta_, a.beta_ / c**2, rtol=1e-6)
+
+
+def test_closed_form_alpha_maximises_the_basis_likelihood():
+    M = 3
+    for s, q2 in [(2.0, 30.0), (0.3, 5.0), (10.0, 31.0)]:
+        a = mv.optimal_alpha(np.array([s]), np.array([q2]), M)[0]
+        num = minimize_scalar(lambda la: -mv.alpha_log_likelihood(np.exp(la), s, q2, M)[()],
+                              bounds=(-20, 20), method="bounded", options={"xatol": 1e-10})
+        assert np.log(a) == pytest.approx(num.x, abs=1e-4)
+    # not relevant: q2 <= M s -> alpha = inf, and l(alpha) < 0 = l(inf) for every finite alpha
+    assert mv.optimal_alpha(np.array([2.0]), np.array([5.9]), 3)[0] == np.inf
+    assert np.all(mv.alpha_log_likelihood(np.logspace(-3, 6, 50), 2.0, 5.9, 3) < 0)
+
+
+def test_predictive_std():
+    X, _, Y = sinc_problem(200, seed=5)
+    m = MVRVM(width=1.5).fit(X, Y)
+    Xt = np.array([[0.0], [100.0]])
+    mean, std = m.predict(Xt, return_std=True)
+    assert mean.shape == std.shape == (2, 3)
+    noise = 1 / np.sqrt(m.beta_)
+    np.testing.assert_allclose(std[1], noise * np.sqrt(1 + m.sigma_[0, 0]), rtol=1e-9)
+    assert np.all(std[0] > noise)
+
+
+def test_select_width_and_array_state():
+    X, _, Y = sinc_problem(300, seed=6)
+    best, scores = select_width(X, Y, [0.05, 1.5, 30.0], val_fraction=0.25)
+    assert best == 1.5 and len(scores) == 3
+    assert scores[1]["val_rmse"] < min(scores[0]["val_rmse"], scores[2]["val_rmse"])
+    m = MVRVM(width=best).fit(X, Y)
+    m2 = MVRVM.from_arrays(dict(m.to_arrays()))
+    Xt = np.linspace(-10, 10, 20)[:, None]
+    np.testing.assert_allclose(m2.predict(Xt), m.predict(Xt), atol=1e-12)
+    np.testing.assert_allclose(m2.predict(Xt, return_std=True)[1], m.predict(Xt, return_std=True)[1])
+
+
+def test_univariate_targets_and_bad_parameters():
+    X, _, Y = sinc_problem(150, seed=7)
+    m = MVRVM(gamma=0.5 / 1.5**2).fit(X, Y[:, 0])
+    assert m.width_ == pytest.approx(1.5)
+    assert m.predict(X[:5]).shape == (5,)
+    with pytest.raises(ValueError):
+        MVRVM(width=-1.0).fit(X, Y)
+    with pytest.raises(ValueError):
+        MVRVM().fit(X, Y[:10])
+    with pytest.warns(RuntimeWarning):
+        MVRVM(width=1.5, max_iter=3).fit(X, Y)
