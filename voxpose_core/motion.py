@@ -111,15 +111,20 @@ def contract_joint_indices(skeleton: Skeleton, family: SkeletonFamily) -> np.nda
     return np.array([skeleton.index(family.joint_map[j]) for j in JOINT_NAMES], dtype=int)
 
 
-def frame_jumps(motion: Motion, joints: np.ndarray) -> np.ndarray:
-    """Largest joint rotation between consecutive frames, degrees, shape (F-1,).
+def joint_jumps(motion: Motion, joints: np.ndarray) -> np.ndarray:
+    """Rotation of each joint between consecutive frames, degrees, shape (F-1, len(joints)).
 
-    Geodesic angles of the local rotations of ``joints`` (so that an Euler triple hopping to an
-    equivalent form is no jump).
+    Geodesic angles of the local rotations (so that an Euler triple hopping to an equivalent
+    form is no jump).
     """
     R = local_rotations(motion)[:, joints]
-    d = rotation_angle(np.swapaxes(R[:-1], -1, -2) @ R[1:])
-    return np.degrees(d.max(axis=1)) if d.size else np.zeros(0)
+    return np.degrees(rotation_angle(np.swapaxes(R[:-1], -1, -2) @ R[1:]))
+
+
+def frame_jumps(motion: Motion, joints: np.ndarray) -> np.ndarray:
+    """Largest joint rotation between consecutive frames, degrees, shape (F-1,)."""
+    d = joint_jumps(motion, joints)
+    return d.max(axis=1) if d.size else np.zeros(0)
 
 
 def synthetic_frames(motion: Motion) -> np.ndarray:
@@ -145,8 +150,13 @@ def detect_lead_in(motion: Motion, family: SkeletonFamily, frame_time: float = N
     When the run holds two or more jumps it is an ease-in (Daz), whose steps shrink towards the
     motion; its tail is dropped while each step is still more than twice the next one.
 
+    Finally, a contract joint still held at exactly 0 after that run and then stepping (faster
+    than ``speed``, and more than 3 times its next change) to its first real value extends the
+    lead-in to the step (07_12: the left ankle stays 0 for 5 frames after the all-zero frame,
+    then jumps 19 degrees; a clamped CMU knee leaving 0 at a steady speed does not count).
+
     The rule reads the data, not a fixed count: a file without a lead-in (16_01, 131_01) keeps
-    all its frames, 09_10 loses 5, the Daz files 5, most cmu_mb files 1.
+    all its frames, 09_10 loses 5, 07_12 7, the Daz files 5, most cmu_mb files 1.
 
     Returns
     -------
@@ -158,7 +168,9 @@ def detect_lead_in(motion: Motion, family: SkeletonFamily, frame_time: float = N
     dt = frame_time if frame_time is not None else motion.frame_time
     W = int(min(F - 1, max(2, round(window / dt))))
     head = motion.slice(0, W + 2) if W + 2 <= F else motion
-    jumps = frame_jumps(head, contract_joint_indices(motion.skeleton, family))
+    joints = contract_joint_indices(motion.skeleton, family)
+    per_joint = joint_jumps(head, joints)
+    jumps = per_joint.max(axis=1)
     synth = synthetic_frames(head)
     big = jumps > speed * dt
     start, n_big = 0, 0
@@ -168,6 +180,22 @@ def detect_lead_in(motion: Motion, family: SkeletonFamily, frame_time: float = N
     if n_big >= 2:
         while start < W and start + 1 < len(jumps) and jumps[start] > 2.0 * jumps[start + 1]:
             start += 1
+    # A joint still held at exactly zero after the synthetic frames, which then steps to its
+    # first real value (07_12's left ankle for 5 frames), is part of the lead-in. A knee that
+    # rests at exactly 0 (CMU clamps it there) and starts to bend is not: it leaves zero at a
+    # speed it keeps, where a step is followed by a far smaller change.
+    rot_cols = np.stack([motion.skeleton.rotation_columns(j)[0] for j in joints])  # (14, 3)
+    zero = np.all(head.frames[:, rot_cols] == 0.0, axis=2)  # (W+2, 14)
+    held = zero[start].copy() if start < W else np.zeros(len(joints), bool)
+    i = start
+    while held.any() and i < W and i + 1 < len(per_joint):
+        step = per_joint[i]
+        leaps = held & (step > speed * dt) & (step > 3.0 * per_joint[i + 1])
+        if leaps.any():
+            start = i + 1
+            break
+        held &= zero[i + 1]
+        i += 1
     return start
 
 
