@@ -254,3 +254,16 @@ def test_retargeted_families_give_plausible_knees():
                                     / np.linalg.norm(v, axis=1)))
         assert 40 < flex.max() < 100, name
         assert flex.min() < 15, name
+
+
+def test_export_angles_as_bvh(tmp_path):
+    """Estimated angles -> canonical BVH -> read back: the same 42 angles (file precision)."""
+    m = load_motion(mocap_path("12_02"), fps=30).slice(0, 40)
+    a = m.angles()
+    est = from_angles(a, m.root_position(), fps=30, height=1.75)
+    out = tmp_path / "export.bvh"
+    est.to_bvh(out)
+    back = read_bvh(out)
+    assert detect_family(back.skeleton).name == "cmu_mb" and back.n_frames == 40
+    assert back.frame_time == pytest.approx(1 / 30)
+    assert np.allclose(channels_to_angles(back), a, atol=1e-6)
