@@ -159,3 +159,23 @@ def test_whiten_and_scale_options_and_array_state():
         PosePCA(encoding="quaternion").fit(a)
     with pytest.raises(ValueError):
         PosePCA(variance=1.5).fit(a)
+
+
+def test_keep_torso_stops_eq1_from_dropping_the_heading():
+    # a weaving walk: the heading swings +-23 degrees, less than 10% of the total variance
+    a, _ = turning_walk(n=400, turns=0.0, heading0=0.0)
+    a[:, TORSO_Y] = 0.4 * np.sin(2 * np.pi * np.arange(400) / 200)
+    p = PosePCA(variance=0.90).fit(a)
+    k = PosePCA(variance=0.90, keep_torso=True).fit(a)
+    assert k.n_components_ > 6
+    h_drop = heading_rms_deg(p.inverse_transform(p.transform(a)), a)
+    h_keep = heading_rms_deg(k.inverse_transform(k.transform(a)), a)
+    assert h_drop > 10.0          # eq. 1 spent its 90% on the limbs: heading ~ constant
+    assert h_keep < 1e-6          # the torso rows are identity: exact
+    assert np.allclose(k.components_ @ k.components_.T, np.eye(k.n_components_))
+    # full dimension with keep_torso is still an exact round trip
+    f = PosePCA(variance=1.0, keep_torso=True).fit(a)
+    assert f.n_components_ == encoded_dim("torso6d")
+    assert wrapped_abs_deg(f.inverse_transform(f.transform(a)), a).max() < 1e-9
+    q = PosePCA.from_arrays(k.to_arrays())
+    np.testing.assert_allclose(q.transform(a), k.transform(a), atol=1e-12)

@@ -93,6 +93,18 @@ def encode_angles(angles, encoding="torso6d"):
                           axis=1)
 
 
+def torso_columns(encoding):
+    """Indices of the columns of ``encode_angles(..., encoding)`` that encode the torso."""
+    enc = _check_encoding(encoding)
+    if enc == "torso6d":
+        return np.arange(6)
+    if enc == "sincos":
+        return np.sort(np.concatenate([2 * _TORSO, 2 * _TORSO + 1]))
+    if enc == "heading":
+        return np.sort(np.append(_TORSO, N_ANGLES))
+    return np.sort(_TORSO)
+
+
 def rotation_from_6d(c1, c2, eps=1e-12):
     """Nearest-by-Gram-Schmidt rotation from two approximate columns.
 
@@ -200,20 +212,28 @@ class PosePCA:
         Divide each encoded dimension by its std before the PCA.
     whiten : bool, default False
         Divide the codes by sqrt(eigenvalue) so each has unit variance.
+    keep_torso : bool, default False
+        Pass the torso's encoded columns (6 for torso6d) through unreduced, ahead of the PCA
+        codes of the other columns, to which eq. 1 (and ``n_components``) then applies. Eq. 1
+        on everything drops the heading whenever it holds less than 1 - ``variance`` of the
+        total variance (e.g. limb-heavy data with little turning), and the heading is the
+        angle whose errors matter most.
 
     Attributes
     ----------
-    n_components_ : int, M.
+    n_components_ : int, M (including the kept torso columns if ``keep_torso``).
     mean_ : ndarray ``(D,)``, the encoded mean (D = ``encoded_dim(encoding)``).
     scale_ : ndarray ``(D,)``, per-dimension divisor (ones unless ``scale``).
-    components_ : ndarray ``(M, D)``, principal axes as rows.
-    eigenvalues_ : ndarray ``(D,)``, the full spectrum, decreasing.
+    components_ : ndarray ``(M, D)``, orthonormal rows: the principal axes (after unit rows
+        on the torso columns if ``keep_torso``).
+    eigenvalues_ : ndarray, the full spectrum of the PCA'd columns, decreasing.
     explained_variance_ : ndarray ``(M,)``.
     explained_variance_ratio_ : ndarray ``(M,)``, each kept eigenvalue over the total.
     """
 
     def __init__(self, variance=0.90, n_components=None, encoding="torso6d",
-                 scale=False, whiten=False):
+                 scale=False, whiten=False, keep_torso=False):
+        self.keep_torso = keep_torso
         self.variance = variance
         self.n_components = n_components
         self.encoding = encoding
@@ -243,17 +263,30 @@ class PosePCA:
             raise ValueError("PosePCA.fit needs at least 2 poses")
         sd = E.std(axis=0) if self.scale else np.ones(E.shape[1])
         self.scale_ = np.where(sd > 1e-12, sd, 1.0)
-        self.mean_, lam, V = pca_eigh(E / self.scale_)
-        self.mean_ = self.mean_ * self.scale_
+        Es = E / self.scale_
+        D = Es.shape[1]
+        kept = torso_columns(self.encoding) if self.keep_torso else np.zeros(0, dtype=int)
+        rest = np.setdiff1d(np.arange(D), kept)
+        mean_r, lam, V = pca_eigh(Es[:, rest])
         self.eigenvalues_ = lam
         if self.n_components is not None:
             M = min(int(self.n_components), len(lam))
         else:
             M = n_components_for_variance(lam, float(self.variance))  # eq. 1
-        self.n_components_ = M
-        self.components_ = V[:, :M].T.copy()
-        self.explained_variance_ = lam[:M].copy()
-        self.explained_variance_ratio_ = lam[:M] / lam.sum()
+        # One orthonormal map for both cases: rows = unit vectors on the kept torso columns
+        # (which bypass eq. 1), then the principal axes of the remaining columns.
+        B = np.zeros((len(kept) + M, D))
+        B[np.arange(len(kept)), kept] = 1.0
+        B[len(kept):, rest] = V[:, :M].T
+        mean = np.empty(D)
+        mean[rest] = mean_r
+        mean[kept] = Es[:, kept].mean(axis=0)
+        self.mean_ = mean * self.scale_
+        self.components_ = B
+        self.n_components_ = len(B)
+        var_kept = Es[:, kept].var(axis=0, ddof=1)
+        self.explained_variance_ = np.concatenate([var_kept, lam[:M]])
+        self.explained_variance_ratio_ = self.explained_variance_ / (var_kept.sum() + lam.sum())
         return self
 
     def _code_scale(self):
@@ -284,6 +317,8 @@ class PosePCA:
                 prefix + "mean": self.mean_, prefix + "scale": self.scale_,
                 prefix + "components": self.components_,
                 prefix + "eigenvalues": self.eigenvalues_,
+                prefix + "explained_variance": self.explained_variance_,
+                prefix + "explained_variance_ratio": self.explained_variance_ratio_,
                 prefix + "n_components": np.array(self.n_components_)}
 
     @classmethod
@@ -297,6 +332,7 @@ class PosePCA:
         p.eigenvalues_ = np.asarray(arrays[prefix + "eigenvalues"], dtype=float)
         p.n_components_ = int(arrays[prefix + "n_components"])
         p.n_components = p.n_components_
-        p.explained_variance_ = p.eigenvalues_[:p.n_components_]
-        p.explained_variance_ratio_ = p.explained_variance_ / p.eigenvalues_.sum()
+        p.explained_variance_ = np.asarray(arrays[prefix + "explained_variance"], dtype=float)
+        p.explained_variance_ratio_ = np.asarray(arrays[prefix + "explained_variance_ratio"],
+                                                 dtype=float)
         return p
