@@ -8,7 +8,8 @@ Checked against the vendored files (rest-pose offsets, and which channels move):
 
 * ``cmu_mb`` (B. Hahne, MotionBuilder-friendly): LeftShoulder is the clavicle (a fixed connector,
   its channels are always 0), LeftArm the upper arm; Neck sits at Spine1 with zero offset and is
-  the lower neck. Rest pose: T-pose with the legs splayed ~20 degrees.
+  the lower neck. LHipJoint/RHipJoint are fixed (always 0) too, but LowerBack does move in every
+  vendored file. Rest pose: T-pose with the legs splayed ~20 degrees.
 * ``cmu_asf`` (raw amc2bvh, ASF names; 16_01, 16_02): joint for joint the same tree as cmu_mb
   (lclavicle = LeftShoulder, lhumerus = LeftArm, lowerneck = Neck, lhand = LeftFingerBase ...).
 * ``cmu_max`` (3dsMax-friendly): the same tree again, but LeftCollar is the clavicle,
