@@ -72,12 +72,30 @@ def render(cameras, centres, A):
     return sils
 
 
+REPEATS = 3
+
+
 def rate(fn, frames):
-    t0 = time.perf_counter()
-    for i in range(frames):
-        fn(i)
-    dt = time.perf_counter() - t0
-    return frames / dt, 1e3 * dt / frames
+    """Best of REPEATS runs of ``frames`` calls: (frames/s, ms/frame wall, ms/frame CPU).
+
+    The best run is the least disturbed by other processes on a shared machine; CPU time of
+    this process is printed too (numpy here is single-threaded, so it is one core's work).
+    """
+    best = None
+    for _ in range(REPEATS):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for i in range(frames):
+            fn(i)
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        if best is None or dt < best[0]:
+            best = (dt, dc)
+    dt, dc = best
+    return frames / dt, 1e3 * dt / frames, 1e3 * dc / frames
+
+
+def report(label, r):
+    fps, ms, cpu = r
+    print(f"{label:<58s} {fps:7.1f} frames/s  {ms:6.2f} ms/frame  ({cpu:5.2f} ms CPU)")
 
 
 def main(argv=None):
@@ -101,21 +119,18 @@ def main(argv=None):
     print(f"adaptive set-up + first frame: {time.perf_counter() - t0:.2f} s; "
           f"h = {ac.height_:.3f} m, l = {ac.voxel_size_ * 1e3:.1f} mm, window {ac.window_shape} "
           f"= {int(np.prod(ac.window_shape))} voxels, {g.count} occupied")
-    fps, ms = rate(lambda i: ac.carve(poses[i % len(poses)]), args.frames)
-    print(f"AdaptiveCarver  (6 cams 640x480, l=h/60, tracking window): "
-          f"{fps:7.1f} frames/s  {ms:6.2f} ms/frame  (reacquisitions {ac.reacquisitions_})")
+    report("AdaptiveCarver (6 cams 640x480, l=h/60, tracking window)",
+           rate(lambda i: ac.carve(poses[i % len(poses)]), args.frames))
+    print(f"  (reacquisitions: {ac.reacquisitions_})")
 
     c = Carver(cams, g.origin, ac.voxel_size_, ac.window_shape)
-    fps, ms = rate(lambda i: c.carve(poses[i % len(poses)]), args.frames)
-    print(f"Carver          (same fixed window, contiguous LUTs):       "
-          f"{fps:7.1f} frames/s  {ms:6.2f} ms/frame")
-    fps, ms = rate(lambda i: c.carve_indices(poses[i % len(poses)]), args.frames)
-    print(f"Carver.carve_indices (no VoxelGrid built):                  "
-          f"{fps:7.1f} frames/s  {ms:6.2f} ms/frame")
+    report("Carver (same fixed window, contiguous LUTs)",
+           rate(lambda i: c.carve(poses[i % len(poses)]), args.frames))
+    report("Carver.carve_indices (no VoxelGrid built)",
+           rate(lambda i: c.carve_indices(poses[i % len(poses)]), args.frames))
     c2 = Carver(cams, g.origin, ac.voxel_size_, ac.window_shape, min_views=5)
-    fps, ms = rate(lambda i: c2.carve(poses[i % len(poses)]), args.frames)
-    print(f"Carver min_views=5 (5-of-6):                                 "
-          f"{fps:7.1f} frames/s  {ms:6.2f} ms/frame")
+    report("Carver min_views=5 (5-of-6)",
+           rate(lambda i: c2.carve(poses[i % len(poses)]), args.frames))
 
 
 if __name__ == "__main__":

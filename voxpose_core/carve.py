@@ -165,7 +165,8 @@ def carve_flat(flat_sils: Sequence[np.ndarray], flat_luts: Sequence[np.ndarray],
     ok = np.take(flat_sils[first], pix).reshape(-1)
     tested[first] = ok.size
     if max_rejections == 0:
-        pos = np.flatnonzero(ok)
+        # the silhouettes hold 0/1, so a bool view is free; nonzero on bool is ~4x faster
+        pos = np.flatnonzero(ok.view(bool))
         strikes = None
         rejected[first] = ok.size - pos.size
     else:
@@ -180,7 +181,7 @@ def carve_flat(flat_sils: Sequence[np.ndarray], flat_luts: Sequence[np.ndarray],
         ok = np.take(flat_sils[c], np.take(flat_luts[c], ids))
         tested[c] = ok.size
         if strikes is None:
-            keep = np.flatnonzero(ok)
+            keep = np.flatnonzero(ok.view(bool))
             rejected[c] = ok.size - keep.size
         else:
             rejected[c] = ok.size - int(np.count_nonzero(ok))
