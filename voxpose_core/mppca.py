@@ -1,0 +1,661 @@
+"""Mixture of probabilistic PCA by EM and the Bayesian feature vector (Sun et al. 2006, section 5).
+
+Model (Tipping and Bishop 1999): ``p(t) = sum_i pi_i N(t; mu_i, C_i)`` with
+``C_i = W_i W_i^T + sigma_i^2 I``, ``W_i`` of shape (d, q). A frame's shape-context descriptors
+``t_1 .. t_Nsc`` become the feature vector of eq. 5, the mean posterior responsibility
+``x_i = mean_n p(i | t_n)``.
+
+Numerics
+    No d x d matrix is ever inverted or factorised. With ``M_i = W_i^T W_i + sigma_i^2 I``
+    (q x q) and its Cholesky factor ``L_i``:
+
+    * Woodbury: ``C^-1 = (I - W M^-1 W^T) / sigma^2``, so the Mahalanobis distance is
+      ``(|t - mu|^2 - |V^T (t - mu)|^2) / sigma^2`` with the "whitened loadings"
+      ``V = W L^-T`` (``V V^T = W M^-1 W^T``);
+    * determinant lemma: ``log|C| = (d - q) log sigma^2 + log|M|``.
+
+    Responsibilities are normalised in the log domain (log-sum-exp). One pass over the data
+    per iteration, in blocks of rows, forms the projections ``T V`` for all components with a
+    single BLAS product, evaluates the E-step and accumulates the sufficient statistics of the
+    M-step (``sum_n R_ni``, ``sum_n R_ni t_n``, ``sum_n R_ni |t_n|^2``,
+    ``sum_n R_ni t_n (t_n^T V_i)``), from which ``S_i W_i`` follows without forming the d x d
+    responsibility-weighted covariance ``S_i``. The data are centred on their global mean inside
+    the estimator, which keeps ``sum R t t^T V - N mu mu^T V`` well conditioned.
+
+M-step (Tipping and Bishop 1999, appendix C)
+    ``pi_i = N_i / N``, ``mu_i = sum_n R_ni t_n / N_i``, then with ``S_i`` taken about the new
+    mean, ``W_i' = S_i W_i (sigma_i^2 I + M_i^-1 W_i^T S_i W_i)^-1`` and
+    ``sigma_i'^2 = tr(S_i - S_i W_i M_i^-1 W_i'^T) / d``. Both stages increase the likelihood,
+    so the log-likelihood never decreases (up to the safeguards below).
+
+Safeguards against a collapsing component
+    * ``sigma_i^2`` is floored at ``reg`` times the mean per-dimension variance of the data
+      (a relative floor: descriptors have no natural unit), which bounds the density of a
+      component that has settled on a few points lying in a q-dimensional flat.
+    * A component whose effective number of points ``N_i`` falls below ``n_latent + 1`` (too
+      few to support a mean and q directions) is *reinitialised*, not dropped: it is moved onto
+      the worst-explained training sample and takes half the weight, the loadings and the noise
+      variance of the component most responsible for that sample (a split of the region that
+      fits worst). ``n_reinit_`` counts these events; an iteration with one may lower the
+      log-likelihood, and convergence is not declared on it.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import solve_triangular
+
+from .kmeans_features import _check_rng, frame_means, kmeans, kmeans_plusplus, nearest_centres
+
+_LOG_2PI = np.log(2.0 * np.pi)
+# Elements per block of the (rows, K, q) projection array: ~64 MB in float64.
+_BLOCK_ELEMENTS = 1 << 23
+# Responsibilities below this are treated as zero in the M-step statistics. In 200 dimensions a
+# descriptor is explained by a handful of components, so this makes the largest accumulation
+# (sum R t t^T V) a sparse product; the dropped mass is below 1e-12 per sample and component.
+_R_EPS = 1e-12
+# k-means for the initialisation runs on at most this many rows per component (its cost, like
+# that of k-means++ seeding, is linear in the rows; the clusters are then re-assigned on all).
+_INIT_ROWS_PER_COMPONENT = 50
+# Worst-explained samples remembered per pass as reinitialisation targets.
+_N_WORST = 16
+
+
+class ConvergenceWarning(UserWarning):
+    """EM stopped at ``max_iter`` before the relative change of the log-likelihood fell below ``tol``."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Pure numerics
+
+
+def ppca_precompute(W: np.ndarray, sigma2: np.ndarray):
+    """Whitened loadings and log-determinants of the PPCA covariances (Woodbury, det lemma).
+
+    Parameters
+    ----------
+    W : ndarray of shape (K, d, q)
+        Loadings.
+    sigma2 : ndarray of shape (K,)
+        Isotropic noise variances.
+
+    Returns
+    -------
+    V : ndarray of shape (K, d, q)
+        ``W L^-T`` with ``L L^T = M = W^T W + sigma^2 I``, so that ``V V^T = W M^-1 W^T``.
+    chol : ndarray of shape (K, q, q)
+        Lower Cholesky factors L of M.
+    log_det : ndarray of shape (K,)
+        ``log|W W^T + sigma^2 I| = (d - q) log sigma^2 + log|M|``.
+    """
+    K, d, q = W.shape
+    M = np.einsum("kdi,kdj->kij", W, W) + sigma2[:, None, None] * np.eye(q)[None]
+    chol = np.linalg.cholesky(M)
+    # V^T = L^-1 W^T, a q x q triangular solve per component
+    V = np.stack([solve_triangular(chol[k], W[k].T, lower=True).T for k in range(K)])
+    log_det = (d - q) * np.log(sigma2) + 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(1)
+    return V, chol, log_det
+
+
+def _log_prob_and_projections(X, x_sq, means, V, sigma2, log_det, V_flat=None):
+    """Per-component log-densities of a block of rows, and the projections ``X V`` they used.
+
+    Parameters
+    ----------
+    X : ndarray of shape (n, d)
+    x_sq : ndarray of shape (n,)
+        ``|x|^2`` of each row.
+    means : ndarray of shape (K, d)
+    V : ndarray of shape (K, d, q)
+        Whitened loadings from :func:`ppca_precompute`.
+    sigma2, log_det : ndarray of shape (K,)
+    V_flat : ndarray of shape (d, K q), optional
+        ``V`` laid out for one product, possibly in float32: the projection product is the
+        dominant cost, and its dtype is the dtype of that product (the rest stays float64).
+
+    Returns
+    -------
+    log_prob : ndarray of shape (n, K)
+        ``log N(x; mu_k, W_k W_k^T + sigma_k^2 I)``.
+    proj : ndarray of shape (n, K, q)
+        ``x^T V_k`` (uncentred).
+    """
+    n, d = X.shape
+    K, _, q = V.shape
+    if V_flat is None:
+        V_flat = V.transpose(1, 0, 2).reshape(d, K * q)
+    proj = (X.astype(V_flat.dtype, copy=False) @ V_flat).reshape(n, K, q)  # one BLAS product
+    z = proj - np.einsum("kd,kdq->kq", means, V)[None]  # V^T (x - mu), float64
+    e2 = x_sq[:, None] - 2.0 * (X @ means.T) + np.einsum("kd,kd->k", means, means)[None]
+    # Woodbury: (x-mu)^T C^-1 (x-mu) = (|x-mu|^2 - |V^T (x-mu)|^2) / sigma^2 >= 0
+    maha = np.maximum(e2 - np.einsum("nkq,nkq->nk", z, z), 0.0) / sigma2[None]
+    return -0.5 * (d * _LOG_2PI + log_det[None] + maha), proj
+
+
+def ppca_log_prob(X: np.ndarray, means: np.ndarray, W: np.ndarray, sigma2: np.ndarray) -> np.ndarray:
+    """Log-density of every row under every PPCA component, without any d x d inverse.
+
+    Parameters
+    ----------
+    X : ndarray of shape (n, d)
+    means : ndarray of shape (K, d)
+    W : ndarray of shape (K, d, q)
+    sigma2 : ndarray of shape (K,)
+
+    Returns
+    -------
+    ndarray of shape (n, K)
+    """
+    X = np.asarray(X, dtype=np.float64)
+    V, _, log_det = ppca_precompute(W, sigma2)
+    return _log_prob_and_projections(X, np.einsum("nd,nd->n", X, X), means, V, sigma2, log_det)[0]
+
+
+def log_responsibilities(log_prob: np.ndarray, log_weights: np.ndarray):
+    """Normalise in the log domain.
+
+    Parameters
+    ----------
+    log_prob : ndarray of shape (n, K)
+    log_weights : ndarray of shape (K,)
+
+    Returns
+    -------
+    log_resp : ndarray of shape (n, K)
+        ``log p(k | x)``.
+    log_norm : ndarray of shape (n,)
+        ``log p(x)``.
+    """
+    joint = log_prob + log_weights[None]
+    top = np.max(joint, axis=1, keepdims=True)  # log-sum-exp, shifted by the row maximum
+    top = np.where(np.isfinite(top), top, 0.0)
+    log_norm = np.log(np.exp(joint - top).sum(axis=1)) + top[:, 0]
+    return joint - log_norm[:, None], log_norm
+
+
+def _weighted_projection_sums(X: np.ndarray, R: sp.csr_matrix, proj: np.ndarray) -> np.ndarray:
+    """``sum_n R_nk x_n (x_n^T V_k)`` for every component, over the non-zero responsibilities.
+
+    Parameters
+    ----------
+    X : ndarray of shape (n, d)
+    R : scipy.sparse.csr_matrix of shape (n, K)
+        Responsibilities, negligible ones dropped.
+    proj : ndarray of shape (n, K, q)
+        ``x_n^T V_k``.
+
+    Returns
+    -------
+    ndarray of shape (K, d, q)
+    """
+    n, K, q = proj.shape
+    if R.nnz > 0.25 * n * K:  # dense enough for one BLAS product
+        out = X.T @ (proj * R.toarray()[:, :, None]).reshape(n, K * q)
+        return out.reshape(-1, K, q).transpose(1, 0, 2)
+    rows = np.repeat(np.arange(n), np.diff(R.indptr))
+    comps = R.indices
+    # A (n, K q) sparse with A[n, k q + j] = R_nk proj_nkj; the sums are A^T X.
+    data = (R.data[:, None] * proj[rows, comps, :]).ravel()
+    cols = (comps[:, None] * q + np.arange(q)[None, :]).ravel()
+    A = sp.csr_matrix((data, cols, R.indptr * q), shape=(n, K * q))
+    return np.asarray(A.T @ X).reshape(K, q, -1).transpose(0, 2, 1)
+
+
+def ppca_m_step(stats: dict, W: np.ndarray, V: np.ndarray, sigma2: np.ndarray, chol: np.ndarray,
+                sigma2_floor: float):
+    """Tipping-Bishop M-step from accumulated statistics (appendix C, eqs. 73-74 there).
+
+    Parameters
+    ----------
+    stats : dict
+        ``nk`` (K,) sum of responsibilities; ``sx`` (K, d) sum of ``R t``; ``sxx`` (K,) sum of
+        ``R |t|^2``; ``sxv`` (K, d, q) sum of ``R t (t^T V)``; ``n`` the number of samples.
+    W : ndarray of shape (K, d, q)
+        Current loadings (the ones the E-step used).
+    V : ndarray of shape (K, d, q)
+        Their whitened form ``W L^-T`` (:func:`ppca_precompute`), the one ``sxv`` was formed with.
+    sigma2 : ndarray of shape (K,)
+    chol : ndarray of shape (K, q, q)
+        Cholesky factors of the current ``M = W^T W + sigma^2 I``.
+    sigma2_floor : float
+
+    Returns
+    -------
+    weights : ndarray of shape (K,)
+    means : ndarray of shape (K, d)
+    W_new : ndarray of shape (K, d, q)
+    sigma2_new : ndarray of shape (K,)
+
+    Components with ``nk == 0`` get garbage-free but meaningless values; the caller
+    reinitialises them.
+    """
+    K, d, q = W.shape
+    nk = stats["nk"]
+    safe = np.maximum(nk, 1e-300)
+    weights = nk / stats["n"]
+    means = stats["sx"] / safe[:, None]
+    # S V = sum R t t^T V / N_k - mu (mu^T V); V = W L^-T, so S W = (S V) L^T
+    SV = stats["sxv"] / safe[:, None, None] - np.einsum("kd,ke->kde", means,
+                                                          np.einsum("kd,kdq->kq", means, V))
+    SW = np.einsum("kdq,krq->kdr", SV, chol)
+    trace_s = np.maximum(stats["sxx"] / safe - np.einsum("kd,kd->k", means, means), 0.0)
+    WtSW = np.einsum("kdi,kdj->kij", W, SW)
+    M = np.einsum("kij,kjl->kil", chol, chol.transpose(0, 2, 1))
+    Minv_WtSW = np.linalg.solve(M, WtSW)  # q x q systems only
+    A = sigma2[:, None, None] * np.eye(q)[None] + Minv_WtSW
+    # W' = S W A^-1  <=>  A^T W'^T = (S W)^T
+    W_new = np.linalg.solve(A.transpose(0, 2, 1), SW.transpose(0, 2, 1)).transpose(0, 2, 1)
+    # sigma'^2 = (tr S - tr(M^-1 W'^T S W)) / d
+    Minv_WnSW = np.linalg.solve(M, np.einsum("kdi,kdj->kij", W_new, SW))
+    sigma2_new = (trace_s - np.trace(Minv_WnSW, axis1=1, axis2=2)) / d
+    return weights, means, W_new, np.maximum(sigma2_new, sigma2_floor)
+
+
+def local_ppca(X: np.ndarray, q: int, sigma2_floor: float):
+    """Closed-form maximum-likelihood PPCA of one cluster (Tipping and Bishop 1999, eqs. 7-8).
+
+    Parameters
+    ----------
+    X : ndarray of shape (n, d)
+    q : int
+    sigma2_floor : float
+
+    Returns
+    -------
+    mean : ndarray of shape (d,)
+    W : ndarray of shape (d, q)
+        ``U_q (Lambda_q - sigma^2 I)^{1/2}``; directions with no variance above the noise get
+        a tiny loading so that EM can still grow them (W = 0 is a fixed point of EM).
+    sigma2 : float
+        Mean of the discarded eigenvalues, floored.
+    """
+    n, d = X.shape
+    mean = X.mean(axis=0)
+    Xc = X - mean
+    # Eigen-decomposition of the smaller of the Gram (n x n) and covariance (d x d) matrices.
+    lam = np.zeros(d)
+    U = np.zeros((d, q))
+    if n < d:
+        ev, evec = np.linalg.eigh(Xc @ Xc.T / n)
+        ev, evec = ev[::-1], evec[:, ::-1]
+        lam[:n] = np.maximum(ev, 0.0)
+        k = int(min(q, np.count_nonzero(ev > 1e-12 * max(ev[0], 1e-300))))
+        U[:, :k] = (Xc.T @ evec[:, :k]) / np.sqrt(n * ev[:k])[None, :]
+    else:
+        ev, evec = np.linalg.eigh(Xc.T @ Xc / n)
+        lam[:] = np.maximum(ev[::-1], 0.0)
+        k = q
+        U[:] = evec[:, ::-1][:, :q]
+    if k < q:  # fewer informative points than directions: complete with orthogonal directions
+        basis = np.linalg.qr(np.concatenate([U[:, :k], np.eye(d)[:, :q]], axis=1))[0]
+        U[:, k:] = basis[:, k:q]
+    sigma2 = max(float(lam[q:].sum() / (d - q)), sigma2_floor)
+    scale = np.sqrt(np.maximum(lam[:q] - sigma2, 1e-3 * sigma2))
+    return mean, U * scale[None, :], sigma2
+
+
+# ---------------------------------------------------------------------------------------------
+# Estimators
+
+
+class _BaseMixtureEM:
+    """The EM loop shared by mixture estimators (after scikit-learn's ``BaseMixture``).
+
+    Subclasses implement ``_check_params(X)``, ``_initialize(X, rng)``, ``_e_pass(X, stats)``
+    (returns the mean log-likelihood of the current parameters and, if ``stats``, the
+    sufficient statistics of the M-step), ``_m_step(stats)`` (returns whether a component was
+    reinitialised) and ``_get_parameters`` / ``_set_parameters``.
+    """
+
+    def fit(self, X: np.ndarray):
+        """Estimate the parameters by EM.
+
+        Parameters
+        ----------
+        X : ndarray of shape (n_samples, n_features)
+
+        Returns
+        -------
+        self
+        """
+        X = self._validate_data(X, reset=True)
+        self._check_params(X)
+        rng = _check_rng(self.random_state)
+        X_em = X
+        if self.max_samples is not None and len(X) > self.max_samples:
+            X_em = X[np.sort(rng.choice(len(X), int(self.max_samples), replace=False))]
+        best, best_ll = None, -np.inf
+        for _ in range(int(self.n_init)):
+            self.n_reinit_ = 0
+            self._initialize(X_em, rng)
+            history, converged, n_iter, prev = [], False, 0, None
+            for n_iter in range(1, int(self.max_iter) + 1):
+                ll, stats = self._e_pass(X_em, stats=True)
+                history.append(ll)
+                if prev is not None and abs(ll - prev) <= self.tol * max(abs(ll), 1e-12):
+                    converged = True
+                    n_iter -= 1  # no M-step in this pass
+                    break
+                reinit = self._m_step(stats, rng)
+                prev = None if reinit else ll  # never declare convergence across a restart
+            if not converged:
+                # the last M-step was not scored yet
+                history.append(self._e_pass(X_em, stats=False)[0])
+            for _ in range(int(self.final_full_steps) if X_em is not X else 0):
+                ll, stats = self._e_pass(X, stats=True)
+                history.append(ll)
+                self._m_step(stats, rng)
+            if X_em is not X and int(self.final_full_steps):
+                history.append(self._e_pass(X, stats=False)[0])
+            if history[-1] > best_ll or best is None:
+                best_ll = history[-1]
+                best = (self._get_parameters(), history, converged, n_iter, self.n_reinit_)
+        params, history, converged, n_iter, n_reinit = best
+        self._set_parameters(params)
+        self.log_likelihood_history_ = np.asarray(history)
+        self.lower_bound_ = float(history[-1])
+        self.converged_ = converged
+        self.n_iter_ = n_iter
+        self.n_reinit_ = n_reinit
+        if not converged:
+            warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "
+                          f"(tol={self.tol}); raise max_iter or tol", ConvergenceWarning, stacklevel=2)
+        return self
+
+
+class MPPCA(_BaseMixtureEM):
+    """Mixture of probabilistic principal component analysers (Tipping and Bishop 1999).
+
+    Parameters
+    ----------
+    n_components : int
+        K, the number of PPCA components, i.e. the length of the feature vector (200 in the
+        paper, Figure 4 right).
+    n_latent : int
+        q, the latent dimension of every component. Default 10: each component then has
+        ``d (q + 1) + 1 - q (q - 1) / 2 = 2156`` free parameters for d = 200, fit from ~1750
+        descriptors x 200 numbers when 350k descriptors share 200 components (a ratio above 150),
+        while the EM cost, linear in q, stays a few seconds per iteration on 2 cores
+        (bench/bench_features.py). Much smaller q (2-5) leaves most of the structure of the
+        200-bin histograms in the isotropic noise, which flattens the responsibilities that
+        eq. 5 averages; much larger q buys little likelihood per unit of cost.
+    max_iter : int
+        Maximum number of EM iterations on the (sub)sample.
+    tol : float
+        Convergence when the relative change of the mean log-likelihood per sample between two
+        iterations is at most ``tol``.
+    reg : float
+        Floor of every ``sigma_i^2``, relative to the mean per-dimension variance of the data.
+    init : {"kmeans", "random"}
+        "kmeans": k-means (k-means++ seeding, at most ``kmeans_iter`` Lloyd iterations), then a
+        closed-form PPCA of every cluster. "random": the same with k-means++ seeds only.
+    kmeans_iter : int
+    max_samples : int, optional
+        Run EM on a random subset of at most this many rows (the cost of an iteration is linear
+        in the number of rows).
+    final_full_steps : int
+        After EM on the subset has stopped, this many EM steps on all rows (then one scoring
+        pass, so ``lower_bound_`` refers to all rows). Ignored without subsampling.
+    n_init : int
+        Restarts from different initialisations; the best log-likelihood is kept.
+    dtype : {numpy.float64, numpy.float32}
+        Precision of the projection product ``T V``, the dominant cost of an iteration.
+        float32 about halves it at an error of ~1e-4 nats in the log-densities (so the
+        log-likelihood is then monotone only to that precision); every accumulation and all
+        q x q algebra stay float64.
+    random_state : int, numpy.random.Generator or None
+
+    Attributes
+    ----------
+    weights_ : ndarray of shape (K,)
+        Mixing proportions pi_i.
+    means_ : ndarray of shape (K, d)
+    loadings_ : ndarray of shape (K, d, q)
+        W_i.
+    noise_variance_ : ndarray of shape (K,)
+        sigma_i^2.
+    lower_bound_ : float
+        Mean log-likelihood per sample of the final parameters (on all rows if
+        ``final_full_steps`` ran, otherwise on the EM subset).
+    log_likelihood_history_ : ndarray of shape (n_passes,)
+        Mean log-likelihood per sample at every pass, the last one being ``lower_bound_``.
+    converged_ : bool
+    n_iter_ : int
+        EM steps on the (sub)sample.
+    n_reinit_ : int
+        Components reinitialised because they collapsed.
+    """
+
+    def __init__(self, n_components: int = 200, n_latent: int = 10, max_iter: int = 100,
+                 tol: float = 1e-5, reg: float = 1e-6, init: str = "kmeans", kmeans_iter: int = 30,
+                 max_samples: int | None = None, final_full_steps: int = 1, n_init: int = 1,
+                 dtype=np.float64, random_state=None):
+        self.n_components = n_components
+        self.n_latent = n_latent
+        self.max_iter = max_iter
+        self.tol = tol
+        self.reg = reg
+        self.init = init
+        self.kmeans_iter = kmeans_iter
+        self.max_samples = max_samples
+        self.final_full_steps = final_full_steps
+        self.n_init = n_init
+        self.dtype = dtype
+        self.random_state = random_state
+
+    # -- checks -------------------------------------------------------------------------------
+
+    def _validate_data(self, X, reset=False):
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2:
+            raise ValueError(f"X must be 2-D (n_samples, n_features), got shape {X.shape}")
+        if not np.all(np.isfinite(X)):
+            raise ValueError("X contains NaN or infinity")
+        if not reset and X.shape[1] != self.means_.shape[1]:
+            raise ValueError(f"X has {X.shape[1]} features, the model was fit with {self.means_.shape[1]}")
+        return X
+
+    def _check_params(self, X):
+        n, d = X.shape
+        def positive_int(name, v, low=1):
+            if int(v) != v or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+        positive_int("n_components", self.n_components)
+        positive_int("n_latent", self.n_latent, 1)
+        positive_int("max_iter", self.max_iter)
+        positive_int("n_init", self.n_init)
+        positive_int("final_full_steps", self.final_full_steps, 0)
+        if self.n_latent >= d:
+            raise ValueError(f"n_latent must be smaller than the {d} features, got {self.n_latent}")
+        n_em = n if self.max_samples is None else min(n, int(self.max_samples))
+        if self.n_components > n_em:
+            raise ValueError(f"n_components={self.n_components} exceeds the {n_em} samples used for EM")
+        if not self.tol >= 0:
+            raise ValueError(f"tol must be >= 0, got {self.tol!r}")
+        if not self.reg > 0:
+            raise ValueError(f"reg must be positive (it floors sigma^2), got {self.reg!r}")
+        if np.dtype(self.dtype) not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be numpy.float32 or numpy.float64, got {self.dtype!r}")
+        if self.init not in ("kmeans", "random"):
+            raise ValueError(f"init must be 'kmeans' or 'random', got {self.init!r}")
+
+    # -- parameters ---------------------------------------------------------------------------
+
+    def _get_parameters(self):
+        return (self.weights_.copy(), self.means_.copy(), self.loadings_.copy(),
+                self.noise_variance_.copy())
+
+    def _set_parameters(self, params):
+        self.weights_, self.means_, self.loadings_, self.noise_variance_ = params
+        self._refresh()
+
+    def _refresh(self):
+        """Cache what the E-step needs: centred means, whitened loadings, log-determinants."""
+        self._V, self._chol, self._log_det = ppca_precompute(self.loadings_, self.noise_variance_)
+        K, d, q = self._V.shape
+        self._V_flat = self._V.transpose(1, 0, 2).reshape(d, K * q).astype(self.dtype)
+        self._means_c = self.means_ - self._shift
+        with np.errstate(divide="ignore"):
+            self._log_weights = np.log(self.weights_)
+
+    def _initialize(self, X, rng):
+        self.n_reinit_ = 0
+        self._shift = X.mean(axis=0)
+        self._sigma2_floor = self.reg * max(float(np.mean(np.var(X, axis=0))), 1e-300)
+        Xc = X - self._shift
+        K, q = int(self.n_components), int(self.n_latent)
+        Xk = Xc
+        if len(Xc) > _INIT_ROWS_PER_COMPONENT * K:
+            Xk = Xc[rng.choice(len(Xc), _INIT_ROWS_PER_COMPONENT * K, replace=False)]
+        iters = int(self.kmeans_iter) if self.init == "kmeans" else 0
+        centres = kmeans(Xk, K, rng, max_iter=iters)[0] if iters else kmeans_plusplus(Xk, K, rng)
+        labels = nearest_centres(Xc, centres)[0]
+        d = X.shape[1]
+        means, W, s2 = np.empty((K, d)), np.empty((K, d, q)), np.empty(K)
+        counts = np.bincount(labels, minlength=K)
+        for k in range(K):
+            members = Xc[labels == k]
+            if len(members) == 0:
+                members = centres[k:k + 1]
+            means[k], W[k], s2[k] = local_ppca(members, q, self._sigma2_floor)
+        self.weights_ = np.maximum(counts, 1) / np.maximum(counts, 1).sum()
+        self.means_ = means + self._shift
+        self.loadings_, self.noise_variance_ = W, s2
+        self._refresh()
+
+    # -- E and M steps ------------------------------------------------------------------------
+
+    def _blocks(self, n):
+        K, q, d = len(self.weights_), self.loadings_.shape[2], self.means_.shape[1]
+        rows = max(64, _BLOCK_ELEMENTS // max(K * (q + 2) + d, 1))
+        return range(0, n, rows), rows
+
+    def _e_pass(self, X, stats=False):
+        """One pass: mean log-likelihood of the current parameters and M-step statistics."""
+        n, d = X.shape
+        K, q = len(self.weights_), self.loadings_.shape[2]
+        acc = dict(n=n, nk=np.zeros(K), sx=np.zeros((K, d)), sxx=np.zeros(K), sxv=np.zeros((K, d, q)))
+        worst_ll, worst_x, worst_k = np.full(0, np.inf), np.zeros((0, d)), np.zeros(0, int)
+        total = 0.0
+        starts, rows = self._blocks(n)
+        for a in starts:
+            Xb = X[a:a + rows] - self._shift
+            x_sq = np.einsum("nd,nd->n", Xb, Xb)
+            log_prob, proj = _log_prob_and_projections(Xb, x_sq, self._means_c, self._V,
+                                                       self.noise_variance_, self._log_det, self._V_flat)
+            log_resp, log_norm = log_responsibilities(log_prob, self._log_weights)
+            total += log_norm.sum()
+            if not stats:
+                continue
+            R = np.exp(log_resp)
+            R[R < _R_EPS] = 0.0
+            Rs = sp.csr_matrix(R)  # a handful of components per row
+            acc["nk"] += np.asarray(Rs.sum(axis=0)).ravel()
+            acc["sx"] += np.asarray(Rs.T @ Xb)
+            acc["sxx"] += Rs.T @ x_sq
+            acc["sxv"] += _weighted_projection_sums(Xb, Rs, proj)
+            # remember the worst-explained rows: targets for reinitialising a component
+            m = min(_N_WORST, len(Xb))
+            idx = np.argpartition(log_norm, m - 1)[:m]
+            worst_ll = np.concatenate([worst_ll, log_norm[idx]])
+            worst_x = np.concatenate([worst_x, Xb[idx]])
+            worst_k = np.concatenate([worst_k, np.argmax(log_resp[idx], axis=1)])
+            keep = np.argsort(worst_ll)[:_N_WORST]
+            worst_ll, worst_x, worst_k = worst_ll[keep], worst_x[keep], worst_k[keep]
+        if stats:
+            acc["worst_x"], acc["worst_k"] = worst_x, worst_k
+            return total / n, acc
+        return total / n, None
+
+    def _m_step(self, stats, rng) -> bool:
+        weights, means_c, W, s2 = ppca_m_step(stats, self.loadings_, self._V, self.noise_variance_,
+                                              self._chol, self._sigma2_floor)
+        collapsed = np.flatnonzero(stats["nk"] < self.n_latent + 1)
+        for j, k in enumerate(collapsed):
+            # reinitialise on the j-th worst-explained sample, splitting its component's weight
+            if j < len(stats["worst_x"]):
+                target, donor = stats["worst_x"][j], int(stats["worst_k"][j])
+            else:
+                donor = int(np.argmax(weights))
+                target = means_c[donor] + rng.normal(size=means_c.shape[1]) * np.sqrt(s2[donor])
+            if donor == k:
+                donor = int(np.argmax(np.where(np.arange(len(weights)) == k, -1.0, weights)))
+            means_c[k] = target
+            W[k], s2[k] = W[donor], s2[donor]
+            weights[donor] *= 0.5
+            weights[k] = weights[donor]
+        weights = weights / weights.sum()
+        self.n_reinit_ += len(collapsed)
+        self.weights_, self.means_, self.loadings_, self.noise_variance_ = weights, means_c + self._shift, W, s2
+        self._refresh()
+        return len(collapsed) > 0
+
+    # -- public inference ---------------------------------------------------------------------
+
+    def _log_resp_blocks(self, X):
+        X = self._validate_data(X)
+        starts, rows = self._blocks(len(X))
+        for a in starts:
+            Xb = X[a:a + rows] - self._shift
+            log_prob, _ = _log_prob_and_projections(Xb, np.einsum("nd,nd->n", Xb, Xb), self._means_c,
+                                                    self._V, self.noise_variance_, self._log_det,
+                                                    self._V_flat)
+            yield log_responsibilities(log_prob, self._log_weights)
+
+    def score_samples(self, X: np.ndarray) -> np.ndarray:
+        """Log-density ``log p(t)`` of every row, shape (n,)."""
+        return np.concatenate([ln for _, ln in self._log_resp_blocks(X)] or [np.zeros(0)])
+
+    def score(self, X: np.ndarray) -> float:
+        """Mean log-likelihood per row."""
+        return float(np.mean(self.score_samples(X)))
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Responsibilities ``p(i | t_n)``, shape (n, K), rows summing to one."""
+        K = len(self.weights_)
+        return np.concatenate([np.exp(lr) for lr, _ in self._log_resp_blocks(X)] or [np.zeros((0, K))])
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Most responsible component of every row, shape (n,)."""
+        return np.argmax(self.predict_proba(X), axis=1)
+
+    def transform_set(self, descriptor_set: np.ndarray) -> np.ndarray:
+        """Feature vector of one frame, eq. 5: the mean responsibility over its descriptors.
+
+        Parameters
+        ----------
+        descriptor_set : ndarray of shape (n_sc, d)
+
+        Returns
+        -------
+        ndarray of shape (K,)
+            Sums to one (all zeros for an empty set).
+        """
+        d = self.means_.shape[1]
+        descriptor_set = np.asarray(descriptor_set, dtype=np.float64).reshape(-1, d)
+        if len(descriptor_set) == 0:
+            return np.zeros(len(self.weights_))
+        return self.predict_proba(descriptor_set).mean(axis=0)  # eq. 5
+
+    def transform_sets(self, descriptors: np.ndarray, frame_index: np.ndarray,
+                       n_frames: int | None = None) -> np.ndarray:
+        """Feature vectors (eq. 5) of many frames at once.
+
+        Parameters
+        ----------
+        descriptors : ndarray of shape (n, d)
+            Descriptors of all frames, stacked.
+        frame_index : ndarray of shape (n,), int
+            Frame of each descriptor, in ``[0, n_frames)``.
+        n_frames : int, optional
+            Default ``frame_index.max() + 1``.
+
+        Returns
+        -------
+        ndarray of shape (n_frames, K)
+            Rows sum to one (zeros for a frame without descriptors).
+        """
+        return frame_means(self.predict_proba(descriptors), frame_index, n_frames)
