@@ -16,6 +16,7 @@ import numpy as np
 
 from voxpose_core.camera import Camera, look_at
 from voxpose_core.carve import AdaptiveCarver, Carver
+from voxpose_core.surface import basis_voxels, surface_voxels
 
 
 def ring_rig(n=6, radius=4.0, height=2.0, target=(0.0, 0.0, 1.0), width=640, heightpx=480,
@@ -57,7 +58,16 @@ def person_ellipsoids(offset=(0.0, 0.0, 0.0), arm_angle=0.0):
 
 
 def render(cameras, centres, A):
-    """Exact silhouettes: a pixel is on iff its undistorted ray meets an ellipsoid."""
+    """Exact silhouettes: a pixel is on iff its undistorted ray meets an ellipsoid.
+
+    Uses ``voxpose_core.render`` when present (faster), else a plain ray/ellipsoid test.
+    """
+    try:
+        from voxpose_core.render import SilhouetteRenderer
+    except ImportError:
+        pass
+    else:
+        return SilhouetteRenderer(cameras).render(np.asarray(centres), np.asarray(A))
     sils = []
     for cam in cameras:
         d = cam.pixel_rays().reshape(-1, 3) @ cam.R  # world directions (rows: R^T d)
@@ -131,6 +141,16 @@ def main(argv=None):
     c2 = Carver(cams, g.origin, ac.voxel_size_, ac.window_shape, min_views=5)
     report("Carver min_views=5 (5-of-6)",
            rate(lambda i: c2.carve(poses[i % len(poses)]), args.frames))
+
+    grids = [ac.carve(p) for p in poses]
+    S = [surface_voxels(g.occupancy) for g in grids]
+    B = [basis_voxels(s) for s in S]
+    print(f"voxels {np.mean([g.count for g in grids]):.0f}, surface {np.mean([len(s) for s in S]):.0f},"
+          f" basis {np.mean([len(b) for b in B]):.0f} (mean over the poses; the paper: ~4000, ~2000,"
+          f" ~200)")
+    report("surface_voxels (window)", rate(lambda i: surface_voxels(grids[i % len(grids)].occupancy),
+                                           args.frames // 3))
+    report("basis_voxels (n=200)", rate(lambda i: basis_voxels(S[i % len(S)]), args.frames // 3))
 
 
 if __name__ == "__main__":
