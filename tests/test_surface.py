@@ -86,3 +86,16 @@ def test_basis_small_inputs():
     assert basis_voxels(np.zeros((0, 3), int)).shape == (0, 3)
     B = basis_voxels(np.argwhere(np.ones((10, 10, 10))), n=8, cell_size=5)
     assert B.shape == (8, 3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1), st.integers(1, 3000), st.integers(1, 400))
+def test_basis_is_a_subset_one_per_cell(seed, S, n):
+    rng = np.random.default_rng(seed)
+    idx = np.unique(rng.integers(0, rng.integers(2, 80), size=(S, 3)), axis=0)
+    B = basis_voxels(idx, n=n)
+    assert 1 <= B.shape[0] <= idx.shape[0]
+    assert np.unique(B, axis=0).shape[0] == B.shape[0]
+    as_set = {tuple(r) for r in idx.tolist()}
+    assert all(tuple(r) in as_set for r in B.tolist())
+    assert np.array_equal(B, basis_voxels(idx[::-1], n=n))

@@ -27,6 +27,28 @@ def surface_mask(occupancy: np.ndarray) -> np.ndarray:
     occ = np.asarray(occupancy, dtype=bool)
     if occ.ndim != 3:
         raise ValueError(f"occupancy must be 3-D, got shape {occ.shape}")
+    out = np.zeros(occ.shape, dtype=bool)
+    box = occupied_box(occ)
+    if box is not None:
+        # a person fills a few % of a carving window: test only its bounding box
+        out[box] = _surface_of(occ[box])
+    return out
+
+
+def occupied_box(occ: np.ndarray):
+    """Tuple of slices bounding the occupied voxels of a 3-D bool array, or None if empty."""
+    sl = []
+    for axis in range(3):
+        others = tuple(a for a in range(3) if a != axis)
+        hit = np.flatnonzero(occ.any(axis=others))
+        if hit.size == 0:
+            return None
+        sl.append(slice(int(hit[0]), int(hit[-1]) + 1))
+    return tuple(sl)
+
+
+def _surface_of(occ: np.ndarray) -> np.ndarray:
+    """:func:`surface_mask` without cropping (outside the array counts as empty)."""
     p = np.pad(occ, 1, constant_values=False)
     c = p[1:-1, 1:-1, 1:-1]
     interior = (c & p[:-2, 1:-1, 1:-1] & p[2:, 1:-1, 1:-1] & p[1:-1, :-2, 1:-1]
@@ -45,7 +67,13 @@ def surface_voxels(occupancy: np.ndarray) -> np.ndarray:
     -------
     surface_idx : ndarray (S, 3), intp
     """
-    return np.argwhere(surface_mask(occupancy))
+    occ = np.asarray(occupancy, dtype=bool)
+    if occ.ndim != 3:
+        raise ValueError(f"occupancy must be 3-D, got shape {occ.shape}")
+    box = occupied_box(occ)
+    if box is None:
+        return np.zeros((0, 3), dtype=np.intp)
+    return np.argwhere(_surface_of(occ[box])) + [b.start for b in box]
 
 
 def _cell_keys(idx: np.ndarray, cell: float) -> np.ndarray:
@@ -64,8 +92,10 @@ def basis_cell_size(surface_idx: np.ndarray, n: int = 200, iterations: int = 30,
                     tol: float = 0.02) -> float:
     """Cell edge (in voxels) whose down-sampling keeps about ``n`` cells.
 
-    The occupied-cell count falls (nearly monotonically) as the cell grows, so a fixed number of
-    bisection steps on the cell size finds it, stopping early once the count is within
+    A surface of S voxels covers about S / c**2 cells of edge c, so the search starts at
+    ``c = sqrt(S / n)`` and rescales by ``sqrt(count / n)`` (a couple of steps for body-like
+    shapes); when that stops improving it falls back to bisection on the bracket found (the
+    count falls nearly monotonically as the cell grows). It stops once the count is within
     ``tol * n`` of ``n``; the evaluated size whose count is nearest ``n`` wins (ties: the larger
     cell). Deterministic.
 
@@ -74,6 +104,7 @@ def basis_cell_size(surface_idx: np.ndarray, n: int = 200, iterations: int = 30,
     surface_idx : ndarray (S, 3), int
     n : int
     iterations : int
+        Most cell sizes evaluated.
     tol : float
 
     Returns
@@ -81,20 +112,27 @@ def basis_cell_size(surface_idx: np.ndarray, n: int = 200, iterations: int = 30,
     cell : float, >= 1
     """
     idx = np.asarray(surface_idx)
-    if idx.shape[0] <= n:
+    S = idx.shape[0]
+    if S <= n:
         return 1.0
-    lo, hi = 1.0, float(np.ptp(idx, axis=0).max() + 1)
-    best = (abs(count_cells(idx, lo) - n), -lo)
+    lo, hi = 1.0, float(np.ptp(idx, axis=0).max() + 1)  # counts: S (> n) and 1 (<= n)
+    cell = float(np.clip(np.sqrt(S / n), lo, hi))
+    best = None
+    rescale = True
     for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        m = count_cells(idx, mid)
-        best = min(best, (abs(m - n), -mid))
-        if m > n:
-            lo = mid
-        else:
-            hi = mid
+        m = count_cells(idx, cell)
+        cand = (abs(m - n), -cell)
+        improved = best is None or cand < best
+        best = cand if improved else best
         if abs(m - n) <= tol * n:
             break
+        if m > n:
+            lo = max(lo, cell)
+        else:
+            hi = min(hi, cell)
+        rescale = rescale and improved
+        nxt = cell * np.sqrt(m / n) if rescale else 0.5 * (lo + hi)
+        cell = nxt if lo < nxt < hi else 0.5 * (lo + hi)
     return -best[1]
 
 
