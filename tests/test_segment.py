@@ -4,7 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from voxpose_core.carve import Carver, bounds_grid, component_extent, largest_component
+from voxpose_core.carve import (AdaptiveCarver, Carver, bounds_grid, component_extent,
+                                largest_component)
 from voxpose_core.segment import (AdaptiveBackgroundModel, BackgroundModel, SegmentationError,
                                   clean_mask, hsv_statistics, hue_difference, read_video)
 
@@ -94,31 +95,38 @@ def test_adaptive_model_follows_slow_lighting_change():
 # ----------------------------------------------------------------------------- real data
 @pytest.fixture(scope="module")
 def utrecht(utrecht_dir):
+    """Background models and 3 frames (0, 150, 300) of each camera; calibration-independent."""
     importers = pytest.importorskip("voxpose_core.importers.utrecht")
-    rig = importers.load_utrecht_rig(utrecht_dir, calibration="studentA")
-    cams = list(rig)
-    models = [BackgroundModel().fit_video(utrecht_dir / c.name / "background.avi", count=15,
-                                          step=8) for c in cams]
-    frames = {c.name: list(read_video(utrecht_dir / c.name / "video.avi", start=0, count=3,
-                                      step=150)) for c in cams}
-    return utrecht_dir, cams, models, frames
+    names = [f"cam{i}" for i in range(1, 5)]
+    models = {n: BackgroundModel().fit_video(utrecht_dir / n / "background.avi", count=15, step=8)
+              for n in names}
+    frames = {n: list(read_video(utrecht_dir / n / "video.avi", start=0, count=3, step=150))
+              for n in names}
+    return utrecht_dir, importers.load_utrecht_rig, models, frames
 
 
-def test_utrecht_silhouettes_and_40mm_blob(utrecht):
-    """One dominant blob at the chair, 0.92 x 0.64 x 1.56 m measured with studentA's calibration
-    (0.88 x 0.60 x 1.56 with studentB's) on the lattice of the room box below; asserted within
-    2 voxels (80 mm) of the README's 0.88 x 0.60 x 1.56 m.
-    """
-    root, cams, models, frames = utrecht
+def room_box(cams, floor):
+    """The cameras' footprint plus 0.5 m, from ``floor`` to 2.5 m."""
     centres = np.stack([c.centre for c in cams])
-    # the room: the cameras' footprint plus 0.5 m, from just below the floor (the carved feet and
-    # the shadow-free chair legs reach below z = 0 by calibration error) to 2.5 m
-    lo = np.r_[centres[:, :2].min(0) - 0.5, -0.2]
-    hi = np.r_[centres[:, :2].max(0) + 0.5, 2.5]
-    origin, shape = bounds_grid([lo, hi], 0.04)
+    return [np.r_[centres[:, :2].min(0) - 0.5, floor], np.r_[centres[:, :2].max(0) + 0.5, 2.5]]
+
+
+@pytest.mark.parametrize("calibration,measured", [("studentA", (0.92, 0.64, 1.56)),
+                                                  ("studentB", (0.88, 0.60, 1.56))])
+def test_utrecht_silhouettes_and_40mm_blob(utrecht, calibration, measured):
+    """One dominant blob at the chair; asserted within 2 voxels (80 mm) of the README's
+    0.88 x 0.60 x 1.56 m (``measured`` is what this lattice gives, for the record).
+
+    The room box starts 0.2 m below the floor: four cameras all above the subject leave a
+    visual hull that continues under the feet and chair legs, which is where the README's
+    1.56 m comes from (the blob spans z = -0.16 .. 1.40 m).
+    """
+    root, load_rig, models, frames = utrecht
+    cams = list(load_rig(root, calibration=calibration))
+    origin, shape = bounds_grid(room_box(cams, floor=-0.2), 0.04)
     carver = Carver(cams, origin, 0.04, shape)
     for f in range(3):
-        sils = [m.apply(frames[c.name][f]) for m, c in zip(models, cams)]
+        sils = [models[c.name].apply(frames[c.name][f]) for c in cams]
         for s, c in zip(sils, cams):
             frac = np.count_nonzero(s) / s.size
             assert 0.01 < frac < 0.15, (c.name, frac)          # a person, not a flood
@@ -129,15 +137,31 @@ def test_utrecht_silhouettes_and_40mm_blob(utrecht):
         assert blob.sum() >= 0.98 * grid.count                  # one dominant blob
         ext = component_extent(blob, 0.04)
         assert np.all(np.abs(ext - [0.88, 0.60, 1.56]) <= 0.08 + 1e-9), ext
+        assert np.all(np.abs(ext - measured) <= 0.04 + 1e-9), ext  # within a voxel of record
         centre = grid.index_to_world(np.argwhere(blob).mean(0))
         assert 0.2 < centre[2] < 1.0  # seated: its mass is low
 
 
+def test_utrecht_adaptive_carving(utrecht):
+    """From the floor up, the seated subject with the chair is ~1.40 m tall: l = h/60 ~ 23 mm."""
+    root, load_rig, models, frames = utrecht
+    cams = list(load_rig(root, calibration="studentA"))
+    ac = AdaptiveCarver(cams, room_box(cams, floor=0.0))
+    for f in range(3):
+        grid = ac.carve([models[c.name].apply(frames[c.name][f]) for c in cams])
+        blob = largest_component(grid.occupancy)
+        assert blob.sum() >= 0.98 * grid.count
+        top = grid.index_to_world(np.argwhere(blob).max(0))[2] + grid.voxel_size / 2
+        assert abs(ac.height_ - top) < 2 * grid.voxel_size   # h measured from the floor
+    assert 1.3 < ac.height_ < 1.5, ac.height_
+    assert np.isclose(ac.voxel_size_, ac.height_ / 60)
+    assert ac.reacquisitions_ == 0
+
+
 def test_utrecht_adaptive_model_agrees_with_static(utrecht):
-    root, cams, models, frames = utrecht
-    cam = cams[0]
-    adaptive = AdaptiveBackgroundModel().fit_video(root / cam.name / "background.avi", count=15,
+    root, _, models, frames = utrecht
+    adaptive = AdaptiveBackgroundModel().fit_video(root / "cam1" / "background.avi", count=15,
                                                    step=8)
-    for f in frames[cam.name]:
-        a, s = adaptive.apply(f), models[0].apply(f)
+    for f in frames["cam1"]:
+        a, s = adaptive.apply(f), models["cam1"].apply(f)
     assert iou(a, s) > 0.9
