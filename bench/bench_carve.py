@@ -145,11 +145,11 @@ def main(argv=None):
     grids = [ac.carve(p) for p in poses]
     S = [surface_voxels(g.occupancy) for g in grids]
     B = [basis_voxels(s) for s in S]
-    print(f"voxels {np.mean([g.count for g in grids]):.0f}, surface {np.mean([len(s) for s in S]):.0f},"
-          f" basis {np.mean([len(b) for b in B]):.0f} (mean over the poses; the paper: ~4000, ~2000,"
-          f" ~200)")
-    report("surface_voxels (window)", rate(lambda i: surface_voxels(grids[i % len(grids)].occupancy),
-                                           args.frames // 3))
+    counts = [np.mean([len(x) for x in xs]) for xs in ([g.occupied_indices() for g in grids], S, B)]
+    print("voxels {:.0f}, surface {:.0f}, basis {:.0f} (mean over the poses; the paper: ~4000, "
+          "~2000, ~200)".format(*counts))
+    report("surface_voxels (window)",
+           rate(lambda i: surface_voxels(grids[i % len(grids)].occupancy), args.frames // 3))
     report("basis_voxels (n=200)", rate(lambda i: basis_voxels(S[i % len(S)]), args.frames // 3))
 
 

@@ -140,7 +140,8 @@ def clean_mask(mask: np.ndarray, open_size: int = 3, close_size: int = 7,
     return lut[labels]
 
 
-def read_video(path, start: int = 0, count: int | None = None, step: int = 1) -> Iterator[np.ndarray]:
+def read_video(path, start: int = 0, count: int | None = None,
+               step: int = 1) -> Iterator[np.ndarray]:
     """BGR frames ``start, start + step, ...`` (at most ``count``) of a video file."""
     path = Path(path)
     cap = cv2.VideoCapture(str(path))

@@ -136,7 +136,8 @@ def basis_cell_size(surface_idx: np.ndarray, n: int = 200, iterations: int = 30,
     return -best[1]
 
 
-def basis_voxels(surface_idx: np.ndarray, n: int = 200, cell_size: float | None = None) -> np.ndarray:
+def basis_voxels(surface_idx: np.ndarray, n: int = 200,
+                 cell_size: float | None = None) -> np.ndarray:
     """Deterministic spatial down-sampling of the surface voxels to about ``n`` basis voxels.
 
     Parameters
