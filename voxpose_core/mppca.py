@@ -46,7 +46,6 @@ import warnings
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import solve_triangular
 
 from .kmeans_features import _check_rng, frame_means, kmeans, kmeans_plusplus, nearest_centres
 
@@ -94,14 +93,37 @@ def ppca_precompute(W: np.ndarray, sigma2: np.ndarray):
     K, d, q = W.shape
     M = np.einsum("kdi,kdj->kij", W, W) + sigma2[:, None, None] * np.eye(q)[None]
     chol = np.linalg.cholesky(M)
-    # V^T = L^-1 W^T, a q x q triangular solve per component
-    V = np.stack([solve_triangular(chol[k], W[k].T, lower=True).T for k in range(K)])
+    # V^T = L^-1 W^T: q x q solves, batched over components in one call (no Python loop, and
+    # no per-call BLAS threading overhead)
+    V = np.linalg.solve(chol, W.transpose(0, 2, 1)).transpose(0, 2, 1)
     log_det = (d - q) * np.log(sigma2) + 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(1)
     return V, chol, log_det
 
 
-def _log_prob_and_projections(X, x_sq, means, V, sigma2, log_det, V_flat=None):
-    """Per-component log-densities of a block of rows, and the projections ``X V`` they used.
+def augmented_loadings(means: np.ndarray, V: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """``[[V_1 .. V_K], [-mu_1^T V_1 .. -mu_K^T V_K]]`` for one product ``[x, 1] @ V_aug``.
+
+    Appending a 1 to every row lets a single BLAS product return the centred projections
+    ``V_k^T (x - mu_k)`` of all components, with no separate subtraction pass.
+
+    Parameters
+    ----------
+    means : ndarray of shape (K, d)
+    V : ndarray of shape (K, d, q)
+    dtype : numpy dtype
+        Of the product (float32 halves its cost).
+
+    Returns
+    -------
+    ndarray of shape (d + 1, K q)
+    """
+    K, d, q = V.shape
+    top = V.transpose(1, 0, 2).reshape(d, K * q)
+    return np.vstack([top, -np.einsum("kd,kdq->kq", means, V).reshape(1, K * q)]).astype(dtype)
+
+
+def _log_prob_and_projections(X, x_sq, means, V, sigma2, log_det, V_aug=None):
+    """Per-component log-densities of a block of rows, and the centred projections they used.
 
     Parameters
     ----------
@@ -112,27 +134,29 @@ def _log_prob_and_projections(X, x_sq, means, V, sigma2, log_det, V_flat=None):
     V : ndarray of shape (K, d, q)
         Whitened loadings from :func:`ppca_precompute`.
     sigma2, log_det : ndarray of shape (K,)
-    V_flat : ndarray of shape (d, K q), optional
-        ``V`` laid out for one product, possibly in float32: the projection product is the
-        dominant cost, and its dtype is the dtype of that product (the rest stays float64).
+    V_aug : ndarray of shape (d + 1, K q), optional
+        :func:`augmented_loadings` (computed here if omitted). The projection product is the
+        dominant cost; its dtype is the dtype of ``V_aug``, everything else is float64.
 
     Returns
     -------
     log_prob : ndarray of shape (n, K)
         ``log N(x; mu_k, W_k W_k^T + sigma_k^2 I)``.
-    proj : ndarray of shape (n, K, q)
-        ``x^T V_k`` (uncentred).
+    z : ndarray of shape (n, K, q)
+        ``V_k^T (x - mu_k)``.
     """
     n, d = X.shape
     K, _, q = V.shape
-    if V_flat is None:
-        V_flat = V.transpose(1, 0, 2).reshape(d, K * q)
-    proj = (X.astype(V_flat.dtype, copy=False) @ V_flat).reshape(n, K, q)  # one BLAS product
-    z = proj - np.einsum("kd,kdq->kq", means, V)[None]  # V^T (x - mu), float64
+    if V_aug is None:
+        V_aug = augmented_loadings(means, V)
+    Xa = np.empty((n, d + 1), dtype=V_aug.dtype)
+    Xa[:, :d], Xa[:, d] = X, 1.0
+    z = (Xa @ V_aug).reshape(n, K, q)  # one BLAS product for all components
     e2 = x_sq[:, None] - 2.0 * (X @ means.T) + np.einsum("kd,kd->k", means, means)[None]
     # Woodbury: (x-mu)^T C^-1 (x-mu) = (|x-mu|^2 - |V^T (x-mu)|^2) / sigma^2 >= 0
-    maha = np.maximum(e2 - np.einsum("nkq,nkq->nk", z, z), 0.0) / sigma2[None]
-    return -0.5 * (d * _LOG_2PI + log_det[None] + maha), proj
+    z2 = np.einsum("nkq,nkq->nk", z, z, dtype=np.float64)
+    maha = np.maximum(e2 - z2, 0.0) / sigma2[None]
+    return -0.5 * (d * _LOG_2PI + log_det[None] + maha), z
 
 
 def ppca_log_prob(X: np.ndarray, means: np.ndarray, W: np.ndarray, sigma2: np.ndarray) -> np.ndarray:
@@ -176,7 +200,8 @@ def log_responsibilities(log_prob: np.ndarray, log_weights: np.ndarray):
     return joint - log_norm[:, None], log_norm
 
 
-def _weighted_projection_sums(X: np.ndarray, R: sp.csr_matrix, proj: np.ndarray) -> np.ndarray:
+def _weighted_projection_sums(X: np.ndarray, R: sp.csr_matrix, z: np.ndarray,
+                              offsets: np.ndarray) -> np.ndarray:
     """``sum_n R_nk x_n (x_n^T V_k)`` for every component, over the non-zero responsibilities.
 
     Parameters
@@ -184,21 +209,23 @@ def _weighted_projection_sums(X: np.ndarray, R: sp.csr_matrix, proj: np.ndarray)
     X : ndarray of shape (n, d)
     R : scipy.sparse.csr_matrix of shape (n, K)
         Responsibilities, negligible ones dropped.
-    proj : ndarray of shape (n, K, q)
-        ``x_n^T V_k``.
+    z : ndarray of shape (n, K, q)
+        Centred projections ``V_k^T (x_n - mu_k)``.
+    offsets : ndarray of shape (K, q)
+        ``V_k^T mu_k``, so that ``x_n^T V_k = z_nk + offsets_k``.
 
     Returns
     -------
     ndarray of shape (K, d, q)
     """
-    n, K, q = proj.shape
+    n, K, q = z.shape
     if R.nnz > 0.25 * n * K:  # dense enough for one BLAS product
-        out = X.T @ (proj * R.toarray()[:, :, None]).reshape(n, K * q)
-        return out.reshape(-1, K, q).transpose(1, 0, 2)
+        proj = (z + offsets[None]) * R.toarray()[:, :, None]
+        return (X.T @ proj.reshape(n, K * q)).reshape(-1, K, q).transpose(1, 0, 2)
     rows = np.repeat(np.arange(n), np.diff(R.indptr))
     comps = R.indices
-    # A (n, K q) sparse with A[n, k q + j] = R_nk proj_nkj; the sums are A^T X.
-    data = (R.data[:, None] * proj[rows, comps, :]).ravel()
+    # A (n, K q) sparse with A[n, k q + j] = R_nk (x_n^T V_k)_j; the sums are A^T X.
+    data = (R.data[:, None] * (z[rows, comps, :] + offsets[comps])).ravel()
     cols = (comps[:, None] * q + np.arange(q)[None, :]).ravel()
     A = sp.csr_matrix((data, cols, R.indptr * q), shape=(n, K * q))
     return np.asarray(A.T @ X).reshape(K, q, -1).transpose(0, 2, 1)
@@ -495,9 +522,9 @@ class MPPCA(_BaseMixtureEM):
     def _refresh(self):
         """Cache what the E-step needs: centred means, whitened loadings, log-determinants."""
         self._V, self._chol, self._log_det = ppca_precompute(self.loadings_, self.noise_variance_)
-        K, d, q = self._V.shape
-        self._V_flat = self._V.transpose(1, 0, 2).reshape(d, K * q).astype(self.dtype)
         self._means_c = self.means_ - self._shift
+        self._offsets = np.einsum("kd,kdq->kq", self._means_c, self._V)  # V^T mu, centred frame
+        self._V_aug = augmented_loadings(self._means_c, self._V, self.dtype)
         with np.errstate(divide="ignore"):
             self._log_weights = np.log(self.weights_)
 
@@ -544,8 +571,8 @@ class MPPCA(_BaseMixtureEM):
         for a in starts:
             Xb = X[a:a + rows] - self._shift
             x_sq = np.einsum("nd,nd->n", Xb, Xb)
-            log_prob, proj = _log_prob_and_projections(Xb, x_sq, self._means_c, self._V,
-                                                       self.noise_variance_, self._log_det, self._V_flat)
+            log_prob, z = _log_prob_and_projections(Xb, x_sq, self._means_c, self._V,
+                                                       self.noise_variance_, self._log_det, self._V_aug)
             log_resp, log_norm = log_responsibilities(log_prob, self._log_weights)
             total += log_norm.sum()
             if not stats:
@@ -556,7 +583,7 @@ class MPPCA(_BaseMixtureEM):
             acc["nk"] += np.asarray(Rs.sum(axis=0)).ravel()
             acc["sx"] += np.asarray(Rs.T @ Xb)
             acc["sxx"] += Rs.T @ x_sq
-            acc["sxv"] += _weighted_projection_sums(Xb, Rs, proj)
+            acc["sxv"] += _weighted_projection_sums(Xb, Rs, z, self._offsets)
             # remember the worst-explained rows: targets for reinitialising a component
             m = min(_N_WORST, len(Xb))
             idx = np.argpartition(log_norm, m - 1)[:m]
@@ -602,7 +629,7 @@ class MPPCA(_BaseMixtureEM):
             Xb = X[a:a + rows] - self._shift
             log_prob, _ = _log_prob_and_projections(Xb, np.einsum("nd,nd->n", Xb, Xb), self._means_c,
                                                     self._V, self.noise_variance_, self._log_det,
-                                                    self._V_flat)
+                                                    self._V_aug)
             yield log_responsibilities(log_prob, self._log_weights)
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
