@@ -298,3 +298,29 @@ def test_adaptive_window_equals_a_plain_carver(person_rig, min_views):
     ref = Carver(cams, g.origin, g.voxel_size, g.shape, min_views=min_views).carve(sils)
     assert np.array_equal(g.occupancy, ref.occupancy)
     assert np.allclose(g.origin, ref.origin)
+
+
+def test_paper_pipeline_numbers_on_the_project_body():
+    """circular_rig + BodyModel + SilhouetteRenderer -> AdaptiveCarver -> surface -> basis: the
+    paper's figure 2 orders of magnitude (about 4000 voxels, 2000 surface, 200 basis)."""
+    body = pytest.importorskip("voxpose_core.body")
+    rig_mod = pytest.importorskip("voxpose_core.rig")
+    render_mod = pytest.importorskip("voxpose_core.render")
+    from voxpose_core.surface import basis_voxels, surface_voxels
+
+    rig = rig_mod.circular_rig(6)
+    names, pos, rot = body.standing_pose(1.75, arms="tpose")
+    centres, A = body.BodyModel(1.75).ellipsoids(names, pos[0], rot[0])
+    sils = render_mod.SilhouetteRenderer(rig).render(centres, A)
+    ac = AdaptiveCarver(rig, [[-2.0, -2.0, 0.0], [2.0, 2.0, 2.4]])
+    grid = ac.carve(sils)
+    assert abs(ac.voxel_size_ / (1.75 / 60) - 1) < 0.03, ac.height_
+    S = surface_voxels(grid.occupancy)
+    B = basis_voxels(S, n=200)
+    assert 2000 < grid.count < 8000, grid.count
+    assert 1000 < len(S) < 4000, len(S)
+    assert abs(len(B) - 200) <= 10
+    # arms included; at l = h/60 the body model's thin wrists (and one shoulder, depending on
+    # how the lattice falls) can come apart under 26-connectivity, so no single-blob claim
+    assert component_extent(grid.occupancy, grid.voxel_size)[1] > 1.7
+    assert largest_component(grid.occupancy).sum() > 0.85 * grid.count
