@@ -303,6 +303,23 @@ class BagWriter:
         self._writer.add_message(channel_id=channel_id, log_time=log_time, data=data,
                                  publish_time=publish_time, sequence=seq)
 
+    def write_raw(self, topic: str, type_name: str, cdr_bytes: bytes, log_time_ns: int,
+                  publish_time_ns: Optional[int] = None, *,
+                  definition: Optional[str] = None) -> None:
+        """Write one message already serialized (CDR with its encapsulation header, as a ROS 2
+        raw subscription receives it); the recorder's path, no decoding.
+
+        ``definition`` is the full ros2msg text for a type whose definition is not bundled.
+        """
+        if self._closed:
+            raise BagError(f"{self.path}: bag writer is closed")
+        channel_id = self._channel(topic, type_name, definition)
+        log_time = int(log_time_ns)
+        publish_time = log_time if publish_time_ns is None else int(publish_time_ns)
+        seq = self._sequence[topic] = self._sequence[topic] + 1
+        self._writer.add_message(channel_id=channel_id, log_time=log_time, data=bytes(cdr_bytes),
+                                 publish_time=publish_time, sequence=seq)
+
     # attachments --------------------------------------------------------------------------
     def add_rig(self, rig_yaml_text: str, log_time_ns: int = 0) -> None:
         """Attach the rig file as ``rig.yaml`` (media type ``application/yaml``)."""
@@ -747,6 +764,18 @@ class BagReader:
         except Exception as e:
             raise self._fail(f"topic {channel.topic}: cannot decode a message at "
                              f"{record.log_time} ns: {e or type(e).__name__}") from None
+
+    def raw_messages(self, topics: Optional[Iterable[str]] = None
+                     ) -> Iterator[Tuple[str, str, int, int, bytes]]:
+        """Undecoded messages in log-time order (the player's path).
+
+        Yields
+        ------
+        (topic, type_name, log_time_ns, publish_time_ns, cdr_bytes)
+        """
+        for ch, rec in self._raw(topics):
+            yield (ch.topic, self._schemas[ch.schema_id].name, int(rec.log_time),
+                   int(rec.publish_time), bytes(rec.data))
 
     def messages(self, topics: Optional[Iterable[str]] = None
                  ) -> Iterator[Tuple[str, int, object]]:
