@@ -607,3 +607,95 @@ def carve_frames(carver, silhouette_iter: Iterable) -> Iterator[VoxelGrid]:
     """
     for sils in silhouette_iter:
         yield carver.carve(sils)
+
+
+# --------------------------------------------------------------------------- bags and the CLI
+def carve_bag(bag_path, out_path=None, min_views=None, progress=False):
+    """Carve every synchronized frame of a contract bag with the adaptive carver.
+
+    Parameters
+    ----------
+    bag_path : str
+        A bag with silhouettes and the ``rig.yaml`` attachment.
+    out_path : str, optional
+        Write the carved grids as ``/voxels`` (voxpose_msgs/msg/VoxelGrid) to this MCAP,
+        with the rig attached.
+    min_views : int, optional
+        k-of-n tolerance.
+
+    Returns
+    -------
+    dict
+        ``frames``, ``stamps`` (F,), ``grids`` (list of VoxelGrid), ``carve_ms`` (F,),
+        ``voxels`` (F,), ``height`` and ``voxel_size`` of the adaptive carver,
+        ``gt_joints`` (F, 14, 3) or None.
+    """
+    import time
+
+    from .bag import BagReader, BagWriter
+    from .names import VOXELS_TOPIC
+    from .rig import capture_volume, rig_to_yaml_text
+
+    reader = BagReader(str(bag_path))
+    rig = reader.rig()
+    carver = AdaptiveCarver(list(rig), capture_volume(rig), min_views=min_views)
+    writer = BagWriter(str(out_path)) if out_path else None
+    if writer:
+        writer.add_rig(rig_to_yaml_text(rig))
+    stamps, grids, times, gt = [], [], [], []
+    try:
+        for fr in reader.frames():
+            missing = [c.name for c in rig if c.name not in fr.silhouettes]
+            if missing:
+                raise SilhouetteError(f"{bag_path}: frame {fr.stamp_ns} lacks camera(s) "
+                                      f"{', '.join(missing)}")
+            sils = [fr.silhouettes[c.name] for c in rig]
+            t0 = time.perf_counter()
+            grid = carver.carve(sils)
+            times.append((time.perf_counter() - t0) * 1e3)
+            stamps.append(fr.stamp_ns)
+            grids.append(grid)
+            gt.append(fr.gt_joints)
+            if writer:
+                writer.write_voxel_grid(VOXELS_TOPIC, fr.stamp_ns, grid)
+    finally:
+        if writer:
+            writer.close()
+    has_gt = bool(gt) and all(g is not None for g in gt)
+    return {
+        "frames": len(grids), "stamps": np.asarray(stamps, dtype=np.int64), "grids": grids,
+        "carve_ms": np.asarray(times), "voxels": np.array([g.count for g in grids]),
+        "height": carver.height_, "voxel_size": carver.voxel_size_, "rig": rig,
+        "gt_joints": np.stack(gt) if has_gt else None,
+    }
+
+
+def joints_inside_fraction(grids, joints) -> float:
+    """Fraction of ground-truth joints (F, 14, 3) that fall in an occupied voxel (or its
+    26-neighbourhood): the visual hull must contain the body."""
+    hit = total = 0
+    for grid, J in zip(grids, joints):
+        ijk = np.rint((J - grid.origin) / grid.voxel_size).astype(int)
+        occ = np.pad(grid.occupancy, 1)
+        ok = np.zeros(len(J), dtype=bool)
+        valid = np.all((ijk >= 0) & (ijk < np.array(grid.shape)), axis=1)
+        for d in np.ndindex(3, 3, 3):
+            q = ijk + np.array(d)  # padded index of the neighbour (offset -1..1)
+            ok[valid] |= occ[q[valid, 0], q[valid, 1], q[valid, 2]]
+        hit += int(ok.sum())
+        total += len(J)
+    return hit / max(total, 1)
+
+
+def run_carve(args) -> int:
+    r = carve_bag(args.bag, getattr(args, "out", None), min_views=args.min_views)
+    ms = r["carve_ms"]
+    print(f"voxpose carve: {args.bag}: {r['frames']} frames, subject height "
+          f"{r['height']:.3f} m, voxel size {r['voxel_size'] * 1e3:.1f} mm (h/60), "
+          f"{int(np.median(r['voxels']))} voxels per frame (median); carving "
+          f"{np.median(ms):.2f} ms median, {np.percentile(ms, 99):.2f} ms p99 "
+          f"({1e3 / np.median(ms):.0f} frames/s)")
+    if r["gt_joints"] is not None:
+        print(f"  ground-truth joints inside the visual hull: "
+              f"{100 * joints_inside_fraction(r['grids'], r['gt_joints']):.1f} %")
+    return 0

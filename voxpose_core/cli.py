@@ -61,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = parsers["carve"]
     c.add_argument("--bag", required=True)
     c.add_argument("--min-views", type=int, default=None, help="k of n tolerance (default all)")
+    c.add_argument("--out", default=None, help="write the carved grids (/voxels) to this MCAP")
 
     t = parsers["train"]
     t.add_argument("--bag", required=True, nargs="+", action="extend")

@@ -54,7 +54,7 @@ def save_strip(path, grids: Sequence, skeletons: Sequence[dict] = (), titles=Non
         if len(pts) > max_points:
             pts = pts[rng.choice(len(pts), max_points, replace=False)]
         if len(pts):
-            ax.scatter(*pts.T, s=1.5, c=pts[:, 2], cmap="Greys", alpha=0.35, depthshade=False)
+            ax.scatter(*pts.T, s=1.5, color="steelblue", alpha=0.25, depthshade=False)
         allpts = [pts]
         for label, (joints, colour) in (skeletons[i] if i < len(skeletons) else {}).items():
             joints = np.asarray(joints)
