@@ -89,10 +89,10 @@ def descriptor_frames(n_frames, seed=0, sc=None, timings=None):
     for f in range(n_frames):
         s = surface_voxels(stick_figure(rng))
         b = basis_voxels(s, 200)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         d = sc.describe(s, b, L, H)
         if timings is not None:
-            timings.append((time.perf_counter() - t, len(s), len(b)))
+            timings.append((time.perf_counter() - t, len(s), len(b), time.process_time() - c))
         out.append(d)
         frame.append(np.full(len(d), f))
     return np.concatenate(out), np.concatenate(frame)
@@ -107,11 +107,13 @@ def bench_shape_context(n_frames):
     timings = []
     descriptor_frames(n_frames, seed=1, sc=sc, timings=timings)
     ms = np.array([x[0] for x in timings]) * 1e3
+    cpu = np.array([x[3] for x in timings]) * 1e3
     S = np.mean([x[1] for x in timings])
     B = np.mean([x[2] for x in timings])
     print(f"shape_context: table build {build * 1e3:.0f} ms once per resolution "
           f"({sc.table(L, H).matrix.nnz} entries); describe {np.median(ms):.2f} ms/frame median, "
-          f"{ms.min():.2f} best, {ms.mean():.2f} mean over {n_frames} frames "
+          f"{ms.min():.2f} best, {ms.mean():.2f} mean wall, {np.median(cpu):.2f} median CPU, over "
+          f"{n_frames} frames "
           f"(S = {S:.0f} surface, B = {B:.0f} basis voxels, {1e3 / np.median(ms):.0f} frames/s)")
 
 

@@ -196,3 +196,17 @@ def test_non_convergence_warns():
         m = MPPCA(n_components=3, n_latent=2, max_iter=1, tol=0.0, init="random",
                   random_state=0).fit(X)
     assert not m.converged_ and m.n_iter_ == 1
+
+
+def test_blocked_passes_match_a_single_block(monkeypatch):
+    import voxpose_core.mppca as mppca
+    X, _, _ = _mixture(seed=12, n=1000)
+    frames = np.arange(len(X)) // 37
+    one = MPPCA(n_components=3, n_latent=2, random_state=0).fit(X)
+    monkeypatch.setattr(mppca, "_BLOCK_ELEMENTS", 1)  # 64-row blocks: 16 of them
+    assert len(one._blocks(len(X))[0]) == 16
+    many = MPPCA(n_components=3, n_latent=2, random_state=0).fit(X)
+    assert np.allclose(many.log_likelihood_history_, one.log_likelihood_history_, rtol=1e-12)
+    assert np.allclose(many.means_, one.means_)
+    assert np.allclose(many.transform_sets(X, frames), one.transform_sets(X, frames))
+    assert np.allclose(many.score_samples(X), one.score_samples(X))

@@ -159,3 +159,22 @@ def test_empty_inputs_and_bad_parameters():
         sc.describe(np.zeros((1, 3), int), np.zeros((1, 3), int), 1.0, 2.0)
     with pytest.raises(ValueError, match="n_e"):
         ShapeContext3D(n_e=0)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(pts=st.lists(st.tuples(*[st.integers(-22, 22)] * 3), min_size=1, max_size=60, unique=True),
+       centre=st.tuples(*[st.integers(-5, 5)] * 3), shift=st.tuples(*[st.integers(-50, 50)] * 3),
+       soft=st.booleans())
+def test_any_point_set_votes_once_per_support_voxel(pts, centre, shift, soft):
+    sc = ShapeContext3D(soft=soft)
+    s = np.array(pts)
+    b = np.array([centre])
+    d = sc.describe(s, b, L, H)
+    w = sc.table(L, H).bin_weights
+    rho = np.sqrt(((s - b) ** 2).sum(1))
+    assert (d / w).sum() == pytest.approx(((rho >= 2) & (rho <= 20)).sum(), abs=1e-9)
+    assert np.all(d >= 0)
+    assert np.allclose(sc.describe(s + shift, b + shift, L, H), d)

@@ -199,6 +199,39 @@ def soft_votes(X: np.ndarray, centres: np.ndarray, sigma: float, n_neighbors: in
     return sp.csr_matrix((vals.ravel(), cols.ravel(), np.arange(len(X) + 1) * m), shape=(len(X), k))
 
 
+def check_frame_index(frame_index: np.ndarray, n_rows: int, n_frames: int | None = None):
+    """Validate the frame of every descriptor.
+
+    Parameters
+    ----------
+    frame_index : ndarray of shape (n_rows,), int
+    n_rows : int
+    n_frames : int, optional
+        Default ``frame_index.max() + 1``.
+
+    Returns
+    -------
+    frame_index : ndarray of shape (n_rows,), int64
+    n_frames : int
+    """
+    frame_index = np.asarray(frame_index, dtype=np.int64).ravel()
+    if len(frame_index) != n_rows:
+        raise ValueError(f"frame_index has {len(frame_index)} entries for {n_rows} descriptors")
+    if n_frames is None:
+        n_frames = int(frame_index.max()) + 1 if len(frame_index) else 0
+    if len(frame_index) and (frame_index.min() < 0 or frame_index.max() >= n_frames):
+        raise ValueError(f"frame_index must lie in [0, {n_frames})")
+    return frame_index, int(n_frames)
+
+
+def frame_sums(votes, frame_index: np.ndarray, n_frames: int) -> np.ndarray:
+    """Sum per-descriptor rows (n, k), dense or sparse, over their frames: (n_frames, k)."""
+    member = sp.csr_matrix((np.ones(len(frame_index)), frame_index, np.arange(len(frame_index) + 1)),
+                           shape=(len(frame_index), n_frames))
+    out = member.T @ votes
+    return np.asarray(out.toarray() if sp.issparse(out) else out)
+
+
 def frame_means(votes, frame_index: np.ndarray, n_frames: int | None = None) -> np.ndarray:
     """Average per-descriptor rows over the frames they belong to.
 
@@ -215,18 +248,9 @@ def frame_means(votes, frame_index: np.ndarray, n_frames: int | None = None) -> 
     ndarray of shape (n_frames, k)
         Mean row of each frame; a frame with no descriptors gets a row of zeros.
     """
-    frame_index = np.asarray(frame_index, dtype=np.int64).ravel()
-    if len(frame_index) != votes.shape[0]:
-        raise ValueError(f"frame_index has {len(frame_index)} entries for {votes.shape[0]} descriptors")
-    if n_frames is None:
-        n_frames = int(frame_index.max()) + 1 if len(frame_index) else 0
-    if len(frame_index) and (frame_index.min() < 0 or frame_index.max() >= n_frames):
-        raise ValueError(f"frame_index must lie in [0, {n_frames})")
+    frame_index, n_frames = check_frame_index(frame_index, votes.shape[0], n_frames)
     counts = np.bincount(frame_index, minlength=n_frames).astype(np.float64)
-    member = sp.csr_matrix((1.0 / np.maximum(counts[frame_index], 1.0), frame_index,
-                            np.arange(len(frame_index) + 1)), shape=(len(frame_index), n_frames))
-    out = member.T @ votes
-    return np.asarray(out.toarray() if sp.issparse(out) else out)
+    return frame_sums(votes, frame_index, n_frames) / np.maximum(counts, 1.0)[:, None]
 
 
 class KMeansFeatures:

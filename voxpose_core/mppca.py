@@ -47,7 +47,8 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 
-from .kmeans_features import _check_rng, frame_means, kmeans, kmeans_plusplus, nearest_centres
+from .kmeans_features import (_check_rng, check_frame_index, frame_sums, kmeans, kmeans_plusplus,
+                              nearest_centres)
 
 _LOG_2PI = np.log(2.0 * np.pi)
 # Elements per block of the (rows, K, q) projection array: ~64 MB in float64.
@@ -233,7 +234,7 @@ def _weighted_projection_sums(X: np.ndarray, R: sp.csr_matrix, z: np.ndarray,
 
 def ppca_m_step(stats: dict, W: np.ndarray, V: np.ndarray, sigma2: np.ndarray, chol: np.ndarray,
                 sigma2_floor: float):
-    """Tipping-Bishop M-step from accumulated statistics (appendix C, eqs. 73-74 there).
+    """Tipping-Bishop M-step from accumulated statistics (their appendix C).
 
     Parameters
     ----------
@@ -256,7 +257,7 @@ def ppca_m_step(stats: dict, W: np.ndarray, V: np.ndarray, sigma2: np.ndarray, c
     W_new : ndarray of shape (K, d, q)
     sigma2_new : ndarray of shape (K,)
 
-    Components with ``nk == 0`` get garbage-free but meaningless values; the caller
+    Components with (nearly) no responsibility get finite but meaningless values; the caller
     reinitialises them.
     """
     K, d, q = W.shape
@@ -282,7 +283,7 @@ def ppca_m_step(stats: dict, W: np.ndarray, V: np.ndarray, sigma2: np.ndarray, c
 
 
 def local_ppca(X: np.ndarray, q: int, sigma2_floor: float):
-    """Closed-form maximum-likelihood PPCA of one cluster (Tipping and Bishop 1999, eqs. 7-8).
+    """Closed-form maximum-likelihood PPCA of one cluster (Tipping and Bishop 1999, section 2).
 
     Parameters
     ----------
@@ -622,7 +623,7 @@ class MPPCA(_BaseMixtureEM):
 
     # -- public inference ---------------------------------------------------------------------
 
-    def _log_resp_blocks(self, X):
+    def _log_resp_blocks(self, X, with_start=False):
         X = self._validate_data(X)
         starts, rows = self._blocks(len(X))
         for a in starts:
@@ -630,7 +631,8 @@ class MPPCA(_BaseMixtureEM):
             log_prob, _ = _log_prob_and_projections(Xb, np.einsum("nd,nd->n", Xb, Xb), self._means_c,
                                                     self._V, self.noise_variance_, self._log_det,
                                                     self._V_aug)
-            yield log_responsibilities(log_prob, self._log_weights)
+            out = log_responsibilities(log_prob, self._log_weights)
+            yield (a, out) if with_start else out
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
         """Log-density ``log p(t)`` of every row, shape (n,)."""
@@ -685,4 +687,11 @@ class MPPCA(_BaseMixtureEM):
         ndarray of shape (n_frames, K)
             Rows sum to one (zeros for a frame without descriptors).
         """
-        return frame_means(self.predict_proba(descriptors), frame_index, n_frames)
+        X = self._validate_data(descriptors)
+        frame_index, n_frames = check_frame_index(frame_index, len(X), n_frames)
+        # block by block, so that the (n, K) responsibilities of a whole sequence never coexist
+        out = np.zeros((n_frames, len(self.weights_)))
+        for a, (log_resp, _) in self._log_resp_blocks(X, with_start=True):
+            out += frame_sums(np.exp(log_resp), frame_index[a:a + len(log_resp)], n_frames)
+        counts = np.bincount(frame_index, minlength=n_frames)
+        return out / np.maximum(counts, 1)[:, None]  # eq. 5 per frame
