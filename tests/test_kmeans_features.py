@@ -96,3 +96,8 @@ def test_max_samples_and_bad_parameters():
         KMeansFeatures(n_clusters=0).fit(x)
     with pytest.raises(ValueError, match="sigma"):
         KMeansFeatures(n_clusters=3, sigma=-1.0).fit(x)
+
+
+def test_unfitted_model_says_so():
+    with pytest.raises(RuntimeError, match="not fitted"):
+        KMeansFeatures().transform_set(np.zeros((3, 200)))

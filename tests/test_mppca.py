@@ -210,3 +210,8 @@ def test_blocked_passes_match_a_single_block(monkeypatch):
     assert np.allclose(many.means_, one.means_)
     assert np.allclose(many.transform_sets(X, frames), one.transform_sets(X, frames))
     assert np.allclose(many.score_samples(X), one.score_samples(X))
+
+
+def test_unfitted_model_says_so():
+    with pytest.raises(RuntimeError, match="not fitted"):
+        MPPCA().transform_set(np.zeros((3, 200)))

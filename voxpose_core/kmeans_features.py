@@ -319,12 +319,18 @@ class KMeansFeatures:
         self.sigma_ = float(self.sigma) if self.sigma is not None else float(rms if rms > 0 else 1.0)
         return self
 
+    def _check_fitted(self):
+        if not hasattr(self, "cluster_centers_"):
+            raise RuntimeError("this KMeansFeatures is not fitted yet: call fit(X) first")
+
     def predict(self, X: np.ndarray) -> np.ndarray:
         """Nearest centre of each descriptor, shape (n,)."""
+        self._check_fitted()
         return nearest_centres(np.asarray(X, dtype=np.float64), self.cluster_centers_)[0]
 
     def votes(self, X: np.ndarray) -> sp.csr_matrix:
         """Per-descriptor soft votes, sparse (n, n_clusters), rows summing to one."""
+        self._check_fitted()
         return soft_votes(np.asarray(X, dtype=np.float64), self.cluster_centers_, self.sigma_,
                           self.n_neighbors)
 
@@ -340,6 +346,7 @@ class KMeansFeatures:
         ndarray of shape (n_clusters,)
             Sums to one (all zeros for an empty set).
         """
+        self._check_fitted()
         descriptors = np.asarray(descriptors, dtype=np.float64).reshape(-1, self.cluster_centers_.shape[1])
         if len(descriptors) == 0:
             return np.zeros(len(self.cluster_centers_))

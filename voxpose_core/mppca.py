@@ -476,7 +476,13 @@ class MPPCA(_BaseMixtureEM):
 
     # -- checks -------------------------------------------------------------------------------
 
+    def _check_fitted(self):
+        if not hasattr(self, "means_"):
+            raise RuntimeError(f"this {type(self).__name__} is not fitted yet: call fit(X) first")
+
     def _validate_data(self, X, reset=False):
+        if not reset:
+            self._check_fitted()
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2:
             raise ValueError(f"X must be 2-D (n_samples, n_features), got shape {X.shape}")
@@ -663,6 +669,7 @@ class MPPCA(_BaseMixtureEM):
         ndarray of shape (K,)
             Sums to one (all zeros for an empty set).
         """
+        self._check_fitted()
         d = self.means_.shape[1]
         descriptor_set = np.asarray(descriptor_set, dtype=np.float64).reshape(-1, d)
         if len(descriptor_set) == 0:
