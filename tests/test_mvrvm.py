@@ -177,3 +177,31 @@ def test_univariate_targets_and_bad_parameters():
         MVRVM().fit(X, Y[:10])
     with pytest.warns(RuntimeWarning):
         MVRVM(width=1.5, max_iter=3).fit(X, Y)
+
+
+def _slow_trajectory(seed=0):
+    """A slowly moving 3-D input at 30 fps (neighbouring frames near-duplicates), nearly
+    noise-free outputs: with a wide kernel Sigma^-1 reaches condition numbers ~1e10."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(600) / 30.0
+    X = np.stack([np.sin(0.7 * t), np.cos(0.5 * t), np.sin(0.3 * t + 1)], 1)
+    X = X + rng.normal(0, 0.002, X.shape)
+    Y = np.stack([np.sin(2 * X[:, 0]) * 50, X[:, 1] ** 2, np.cos(3 * X[:, 2])], 1)
+    return X, Y + rng.normal(0, 0.01, Y.shape)
+
+
+def test_ill_conditioned_fit_stays_on_the_exact_path():
+    import warnings
+    X, Y = _slow_trajectory()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # no log of a negative, no overflow
+        guarded = MVRVM(width=2.0).fit(X, Y)
+        exact = MVRVM(width=2.0, refresh_every=1).fit(X, Y)   # Cholesky after every step
+        blind = MVRVM(width=2.0, drift_tol=np.inf, refresh_every=0).fit(X, Y)
+    L = guarded.log_marginal_likelihood_
+    assert L == pytest.approx(exact.log_marginal_likelihood_, rel=1e-2)
+    # without the drift check the rank-one updates alone end far lower
+    assert blind.log_marginal_likelihood_ < L - 100
+    h = guarded.log_marginal_likelihood_history_
+    assert np.diff(h).min() > -1e-4 * abs(L)
+    assert guarded.n_refresh_ > 0

@@ -39,8 +39,9 @@ pose codes of very different variances, and makes the fit invariant to rescaling
 Algorithm (Tipping & Faul 2003): start from the single best basis function; at each step
 evaluate the change in log marginal likelihood of the best action for every one of the N + 1
 candidates from s_i, q_im, take the best, and update Sigma, mu and the factors S_i, Q_im of
-all candidates by rank-one formulas (Tipping & Faul, appendix). A periodic full refresh by
-Cholesky removes drift. Numerics are module-level functions below.
+all candidates by rank-one formulas (Tipping & Faul, appendix). A full refresh by Cholesky,
+periodic and whenever the running quantities disagree (``drift_tol``), removes round-off
+drift. Numerics are module-level functions below.
 """
 
 from __future__ import annotations
@@ -132,11 +133,22 @@ def sparsity_quality_factors(G_diag, G_cA, PhiTY, L, mu):
     return G_diag - np.sum(Z * Z, axis=0), PhiTY - G_cA @ mu
 
 
-def sparsity_from_S(S, Q, alpha):
+def sparsity_from_S(S, Q, alpha, active=None, sigma_diag=None, mu=None):
     """Tipping & Faul eq. 23: s_i, q_im with basis i left out of C.
 
-    ``alpha (Nc,)`` is inf for basis functions not in the model (then s = S, q = Q).
-    Returns ``s (Nc,)``, ``q (Nc, M)``.
+    Parameters
+    ----------
+    S : ``(Nc,)``, Q : ``(Nc, M)``: phi_i^T C^-1 phi_i, phi_i^T C^-1 y_m.
+    alpha : ``(Nc,)``, inf for basis functions not in the model (then s = S, q = Q).
+    active, sigma_diag, mu : optional ``(K,)`` candidate indices of the model's basis
+        functions, diag(Sigma) ``(K,)`` and mu ``(K, M)`` in the same order. Where
+        alpha_i < s_i, s_i = 1/Sigma_ii - alpha_i and q_im = mu_im / Sigma_ii (from
+        Sigma_ii = 1/(alpha_i + s_i), mu_i = Sigma_ii q_i) instead: alpha S / (alpha - S)
+        cancels catastrophically there (S -> alpha).
+
+    Returns
+    -------
+    s ``(Nc,)``, q ``(Nc, M)``.
     """
     s = S.copy()
     q = Q.copy()
@@ -144,6 +156,12 @@ def sparsity_from_S(S, Q, alpha):
     f = alpha[act] / (alpha[act] - S[act])
     s[act] = f * S[act]
     q[act] = f[:, None] * Q[act]
+    if active is not None:
+        active = np.asarray(active)
+        small = alpha[active] * sigma_diag < 0.5      # alpha/(alpha + s) < 1/2 <=> alpha < s
+        i = active[small]
+        s[i] = 1.0 / sigma_diag[small] - alpha[i]
+        q[i] = mu[small] / sigma_diag[small][:, None]
     return s, q
 
 
@@ -176,14 +194,17 @@ def alpha_log_likelihood(alpha, s, q2, M):
     return out
 
 
-def noise_precisions(N, yTy, PhiTY_A, mu, floor=1e-12):
-    """beta_m = N / (y_m^T C^-1 y_m), with y^T C^-1 y = y^T y - (Phi_A^T y)^T mu (closed form).
+def noise_precisions(N, yTy, PhiTY_A, mu, beta_max=np.inf):
+    """beta_m = min(N / (y_m^T C^-1 y_m), beta_max_m), y^T C^-1 y = y^T y - (Phi_A^T y)^T mu.
+
+    The likelihood is unimodal in each beta_m, so the clipped value is still the exact
+    maximiser over beta_m <= beta_max_m (the sequential algorithm stays monotone).
 
     Returns ``beta (M,)`` and ``yCy (M,)``.
     """
     yCy = yTy - np.sum(PhiTY_A * mu, axis=0)
-    yCy = np.maximum(yCy, floor * np.maximum(yTy, 1e-300))
-    return N / yCy, yCy
+    yCy = np.maximum(yCy, 1e-300)
+    return np.minimum(N / yCy, beta_max), yCy
 
 
 def log_marginal_likelihood(N, yCy, logdet_C, beta):
@@ -215,16 +236,30 @@ class MVRVM:
         Include the constant basis function of eq. 3 as a candidate.
     max_iter : int, default 5000
         Maximum number of sequential updates.
-    tol : float, default 1e-3
+    tol : float, default 1e-2
         Converged when no single step (adding, re-estimating or deleting any one basis
         function) would raise the log marginal likelihood by more than ``tol`` nats. (Tipping
         & Faul's test on changes of log alpha keeps re-estimating for thousands of steps that
-        each gain less than 1e-5 nats and change no prediction.)
+        each gain less than 1e-3 nats; on CMU mocap codes, tol 1e-1, 1e-2 and 1e-3 gave test
+        errors equal to 0.01 degrees, at 1162, 1984 and 3640 steps.)
     refresh_every : int, default 200
         Recompute Sigma and the factors from scratch (Cholesky) every so many steps.
     align_tol : float, default 1e-3
         Never add a basis function whose cosine with an active one exceeds 1 - align_tol
         (near-duplicate training inputs make Sigma^-1 singular without adding information).
+    span_tol : float, default 1e-10
+        Never add a candidate with S_i < span_tol * ||phi_i||^2: numerically in the span of the
+        model, where S_i is mostly round-off.
+    drift_tol : float, default 1e-4
+        Recompute everything from scratch as soon as Sigma and S, which are updated by separate
+        rank-one formulas, disagree on some gamma_i = 1 - alpha_i Sigma_ii = S_i / alpha_i by
+        more than this: with near-duplicate inputs and wide kernels Sigma^-1 reaches condition
+        numbers of 1e10 and the updates alone drift until the steps they choose lower the
+        likelihood.
+    noise_floor : float, default 1e-3
+        Lower bound on each output's noise std as a fraction of that output's std (an upper
+        bound on beta_m). Keeps Sigma^-1 well conditioned for nearly noise-free outputs;
+        the likelihood is maximised exactly under the bound.
     verbose : bool
 
     Attributes
@@ -244,10 +279,16 @@ class MVRVM:
     log_marginal_likelihood_history_ : ndarray ``(n_iter_ + 1,)``, after each step.
     log_marginal_likelihood_ : float.
     n_iter_ : int;  converged_ : bool;  fit_seconds_ : float.
+    actions_ : list of ``(kind, candidate, predicted gain)`` per step, kind "add",
+        "re-estimate" or "delete"; candidate 0 is the bias (when ``bias``), i + 1 example i.
     """
 
     def __init__(self, kernel="rbf", width=None, gamma=None, bias=True, max_iter=5000,
-                 tol=1e-3, refresh_every=200, align_tol=1e-3, verbose=False):
+                 tol=1e-2, refresh_every=200, align_tol=1e-3, noise_floor=1e-3, span_tol=1e-10, drift_tol=1e-4,
+                 verbose=False):
+        self.drift_tol = drift_tol
+        self.noise_floor = noise_floor
+        self.span_tol = span_tol
         self.kernel = kernel
         self.width = width
         self.gamma = gamma
@@ -319,6 +360,9 @@ class MVRVM:
         # variance get a tiny noise instead of a division by zero.
         var = np.var(Y, axis=0)
         beta = 1.0 / np.maximum(0.1 * var, 1e-12 * np.maximum(yTy / N, 1e-300))
+        # Noise floor: sigma_m >= noise_floor * std(y_m). Without it a nearly noise-free output
+        # drives alpha to ~1e-8 and Sigma^-1 to a condition number past double precision.
+        beta_max = 1.0 / np.maximum(self.noise_floor**2 * var, 1e-300)
 
         # Initial basis: the largest beta-weighted normalised projection.
         proj = (beta * PhiTY**2).sum(1) / G_diag
@@ -339,23 +383,36 @@ class MVRVM:
             S, Q = sparsity_quality_factors(G_diag, G[:, A], PhiTY, L, mu)
             return Sigma, mu, S, Q, logdet_C
 
+        def drift(S, alpha, act, sigma_diag):
+            # gamma_i = 1 - alpha_i Sigma_ii = S_i / alpha_i for every model basis function:
+            # Sigma and S are updated by separate rank-one formulas, and their disagreement
+            # measures the round-off the updates have accumulated (ill-conditioned Sigma^-1).
+            a = alpha[act]
+            return float(np.max(np.abs(S[act] / a - (1.0 - a * sigma_diag)))) if len(act) else 0.0
+
         Sigma, mu, S, Q, logdet_C = refresh()
         GA = G[:, act].copy()              # (Nc, K) columns of the active basis
-        beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu)
+        beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu, beta_max)
         history = [log_marginal_likelihood(N, yCy, logdet_C, beta)]
         converged = False
+        actions = []
+        n_refresh = 0
         it = 0
         while it < self.max_iter:
             it += 1
-            s, q = sparsity_from_S(S, Q, alpha)
+            s, q = sparsity_from_S(S, Q, alpha, act, np.diag(Sigma), mu)
             q2 = (q * q) @ beta
             a_new = optimal_alpha(s, q2, M)
             is_act = np.isfinite(alpha)
-            l_old = alpha_log_likelihood(alpha, s, q2, M)
-            l_new = alpha_log_likelihood(a_new, s, q2, M)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                l_old = alpha_log_likelihood(alpha, s, q2, M)
+                l_new = alpha_log_likelihood(a_new, s, q2, M)
             delta = l_new - l_old
-            # actions that are not allowed: re-adding near-duplicates, deleting the last one
-            addable = ~is_act & np.isfinite(a_new) & (maxcos < 1.0 - self.align_tol)
+            delta[~np.isfinite(delta)] = -np.inf
+            # actions that are not allowed: adding a near-duplicate or a candidate numerically
+            # in the span of the model (S_i ~ 0), deleting the last basis function
+            addable = (~is_act & np.isfinite(a_new) & (maxcos < 1.0 - self.align_tol)
+                       & (S > self.span_tol * G_diag))
             delta[~is_act & ~addable] = -np.inf
             deleting = is_act & ~np.isfinite(a_new)
             if len(act) == 1:
@@ -365,11 +422,13 @@ class MVRVM:
                 # No single add / re-estimate / delete step gains more than tol nats: converged.
                 # Confirm on exact statistics (a refresh removes rank-one drift).
                 Sigma, mu, S, Q, logdet_C = refresh()
-                beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu)
+                beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu, beta_max)
                 history.append(log_marginal_likelihood(N, yCy, logdet_C, beta))
                 converged = True
                 break
 
+            actions.append((("re-estimate" if np.isfinite(a_new[j]) else "delete")
+                            if np.isfinite(alpha[j]) else "add", j, float(delta[j])))
             if np.isfinite(alpha[j]) and np.isfinite(a_new[j]):      # re-estimate
                 k = act.index(j)
                 Sk = Sigma[:, k].copy()
@@ -419,9 +478,11 @@ class MVRVM:
                 alpha[j] = a_new[j]
                 maxcos = np.maximum(maxcos, np.abs(G[:, j]) / (G_sqrt * G_sqrt[j]))
 
-            if self.refresh_every and it % self.refresh_every == 0:
+            if ((self.refresh_every and it % self.refresh_every == 0)
+                    or drift(S, alpha, act, np.diag(Sigma)) > self.drift_tol):
                 Sigma, mu, S, Q, logdet_C = refresh()
-            beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu)
+                n_refresh += 1
+            beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu, beta_max)
             history.append(log_marginal_likelihood(N, yCy, logdet_C, beta))
             if self.verbose and it % 100 == 0:
                 print(f"MVRVM it {it}: K={len(act)} logML={history[-1]:.6g}")
@@ -430,13 +491,15 @@ class MVRVM:
             warnings.warn(f"MVRVM did not converge in max_iter={self.max_iter} steps; "
                           "raise max_iter or tol", RuntimeWarning, stacklevel=2)
             Sigma, mu, S, Q, logdet_C = refresh()
-            beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu)
+            beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu, beta_max)
 
         self._store(X, np.array(act), alpha, Sigma, mu, beta, off, M)
         self.log_marginal_likelihood_history_ = np.array(history)
         self.log_marginal_likelihood_ = log_marginal_likelihood(N, yCy, logdet_C, beta)
         self.n_iter_ = it
         self.converged_ = converged
+        self.actions_ = actions
+        self.n_refresh_ = n_refresh
         self.fit_seconds_ = time.perf_counter() - t0
         return self
 
