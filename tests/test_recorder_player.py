@@ -110,8 +110,6 @@ def original_messages(bag_in):
 
 
 def _stamped(path, recover):
-    from voxpose_core.bag import message_stamp
-
     r = BagReader(path, recover=recover, require_rig=False)
     for (topic, _type, log_time, _pt, data), (_t, stamp, _m) in zip(r.raw_messages(),
                                                                     r.messages()):
@@ -173,6 +171,53 @@ def test_sigkill_recording_recovers_up_to_the_last_chunk(bag_in, tmp_path):
     # only the open chunk is lost: less than chunk_size bytes of messages
     lost = sum(len(want[k]) for k in set(want) - set(got))
     assert len(got) > 0 and lost < chunk, (len(got), len(want), lost)
+
+
+def test_looping_player_latched_rig_for_a_late_recorder_and_topic_selection(bag_in, tmp_path):
+    """The player loops until stopped; a recorder started after the player published /rig
+    still gets it (transient local) and records only the topic it was given."""
+    gt = names.GT_JOINT_STATES_TOPIC
+    player = start("voxpose_ros.player", [
+        "--ros-args", "-p", f"bag:={bag_in}", "-p", "rate:=4.0", "-p", "loop:=true",
+        "-p", "wait_for_subscribers:=1", "-p", "wait_topics:=[/ground_truth/*]",
+        "-p", "wait_timeout:=20.0"], tmp_path, "player.log")
+    out = tmp_path / "loop.mcap"
+    try:
+        time.sleep(1.5)  # the player is up and has published /rig
+        rec = start("voxpose_ros.recorder", ["--ros-args", "-p", f"output:={out}",
+                                             "-p", f"topics:=[{gt}]"], tmp_path, "rec.log")
+        try:
+            time.sleep(3.0)
+            player.send_signal(signal.SIGINT)
+            assert player.wait(timeout=15) == 0
+            time.sleep(0.3)
+            rec.send_signal(signal.SIGTERM)
+            assert rec.wait(timeout=15) == 0
+        finally:
+            if rec.poll() is None:
+                rec.kill()
+    finally:
+        if player.poll() is None:
+            player.kill()
+    r = BagReader(out)  # the rig came from the latched /rig
+    assert r.rig_yaml() == BagReader(bag_in).rig_yaml()
+    assert r.topics() == {gt: msgdefs.JOINT_STATE}
+    want = {d for t, _s, d in _stamped(bag_in, recover=False) if t == gt}
+    got = [d for t, _s, d in _stamped(out, recover=False)]
+    assert len(got) > 2 * N_FRAMES  # more than two passes
+    assert set(got) == want  # the same messages again and again
+
+
+def test_definitions_of_installed_types_are_composed_like_the_bundled_ones():
+    from voxpose_ros.recorder import ament_definition, contract_type, definition_of
+
+    for t in (msgdefs.IMAGE, msgdefs.JOINT_STATE, msgdefs.CAMERA_INFO, msgdefs.POSE_ARRAY):
+        assert ament_definition(t) == msgdefs.full_definition(t)
+        assert definition_of(t) is None  # BagWriter has it
+    assert "string data" in definition_of("std_msgs/msg/String")
+    assert contract_type("/cameras/c_1/silhouette") == msgdefs.IMAGE
+    assert contract_type("/cameras/c_1/camera_info") == msgdefs.CAMERA_INFO
+    assert contract_type("/voxels") == msgdefs.VOXEL_GRID and contract_type("/chatter") is None
 
 
 def test_bad_parameters_are_refused_with_a_clear_line(tmp_path, bag_in):

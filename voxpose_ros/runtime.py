@@ -430,8 +430,13 @@ def run_node(node_factory: Callable, args: Optional[List[str]] = None, name: Opt
     _SOURCES.update(sources)
     signals = _Signals()
     signals.install()
-    rclpy.init(args=["--ros-args", *nargs.ros_args] if nargs.ros_args else None,
-               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=["--ros-args", *nargs.ros_args] if nargs.ros_args else None,
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as e:  # e.g. a malformed --ros-args argument
+        log.error(f"cannot initialize ROS with arguments {nargs.ros_args}: {e}")
+        signals.restore()
+        return 2
     node, code = None, 0
     try:
         try:
