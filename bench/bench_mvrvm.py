@@ -4,8 +4,11 @@ N = 1744 training and 1411 test examples, d = 200 features, M = 8 outputs, synth
 a 4-D latent pose z drives 200 soft-assignment features (like eq. 5's averaged MPPCA
 posteriors: non-negative, summing to one) and 8 smooth outputs with different noise levels.
 Prints the fit time, the relevance vectors kept, the test error against the noise-free truth
-and the noise levels recovered. Then a turning-walk check of the pose encoding end to end
-(features -> MVRVM -> PosePCA codes -> 42 angles) for the raw and the torso6d encodings.
+and the noise levels recovered. Then the pose encodings end to end (features -> MVRVM ->
+PosePCA codes -> 42 angles): on a synthetic turning walk, and on real CMU motion capture
+(vendored BVH via voxpose_core.motion; features = root-relative world joint positions + 1 cm
+noise, a stand-in for the voxel features that are heading-dependent in the same way; every
+fourth block of 15 frames held out, so the test frames include the heading's +-180 seam).
 
 Run:  .venv/bin/python bench/bench_mvrvm.py [--quick]
 """
@@ -65,6 +68,7 @@ def turning_walk(n, turns, heading0, seed):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller sizes")
+    ap.add_argument("--no-mocap", action="store_true", help="skip the CMU mocap section")
     args = ap.parse_args()
     ntr, nte = (600, 400) if args.quick else (1744, 1411)
 
@@ -110,6 +114,45 @@ def main():
               f"mean {mean_rms_deg(rec, a_tr):.2f} heading {heading_rms_deg(rec, a_tr):.2f} deg;"
               f" MVRVM test mean {mean_rms_deg(est, a_te):.2f} heading "
               f"{heading_rms_deg(est, a_te):.2f} deg ({r.n_relevance_} RVs)")
+    if not args.no_mocap:
+        mocap_encodings()
+
+
+def mocap_encodings():
+    try:
+        from voxpose_core.motion import load_motion, mocap_path
+    except ImportError as e:  # another module's; the rest of the bench does not need it
+        print(f"mocap section skipped: {e}")
+        return
+    from voxpose_core.metrics import torso_rotation_rms_deg, wrapped_abs_deg
+    rng = np.random.default_rng(0)
+    parts = {"tr_a": [], "tr_x": [], "te_a": [], "te_x": []}
+    names = ["01_01", "09_12", "05_01", "07_03", "09_05", "13_11"]
+    for n in names:
+        cm = load_motion(mocap_path(n), fps=30)
+        a, p = cm.angles(), cm.joint_positions()
+        x = (p - p[:, :1]).reshape(len(p), -1) + rng.normal(0, 0.01, (len(p), 42))
+        te = (np.arange(len(a)) // 15) % 4 == 3
+        parts["tr_a"].append(a[~te]), parts["tr_x"].append(x[~te])
+        parts["te_a"].append(a[te]), parts["te_x"].append(x[te])
+    A, X, At, Xt = (np.concatenate(parts[k]) for k in ("tr_a", "tr_x", "te_a", "te_x"))
+    seam = np.abs(At[:, TORSO_Y]) > np.deg2rad(150)
+    print(f"CMU mocap {names} at 30 fps: {len(A)} train / {len(At)} test frames "
+          f"({seam.sum()} test frames with |heading| > 150 deg)")
+    w = 0.5 * median_distance(X)
+    for enc, keep, scale in [("raw", False, False), ("sincos", False, False),
+                             ("torso6d", False, False), ("torso6d", False, True),
+                             ("torso6d", True, False)]:
+        p = PosePCA(variance=0.90, encoding=enc, keep_torso=keep, scale=scale).fit(A)
+        rec = p.inverse_transform(p.transform(At))
+        r = MVRVM(width=w).fit(X, p.transform(A))
+        est = p.inverse_transform(r.predict(Xt))
+        d = wrapped_abs_deg(est[:, TORSO_Y], At[:, TORSO_Y])
+        print(f"  {enc:8s} keep_torso={keep!s:5s} scale={scale!s:5s} M={p.n_components_:2d}: "
+              f"PCA recon mean {mean_rms_deg(rec, At):.2f} | MVRVM ({r.n_relevance_} RVs, "
+              f"{r.fit_seconds_:.1f} s) mean {mean_rms_deg(est, At):.2f}, heading "
+              f"{heading_rms_deg(est, At):.2f} (near seam {np.sqrt(np.mean(d[seam] ** 2)):.2f},"
+              f" max {d.max():.1f}), torso rotation {torso_rotation_rms_deg(est, At):.2f} deg")
 
 
 if __name__ == "__main__":

@@ -205,3 +205,36 @@ def test_ill_conditioned_fit_stays_on_the_exact_path():
     h = guarded.log_marginal_likelihood_history_
     assert np.diff(h).min() > -1e-4 * abs(L)
     assert guarded.n_refresh_ > 0
+
+
+def test_rank_one_update_in_place_and_fallback():
+    rng = np.random.default_rng(8)
+    A = rng.normal(size=(6, 4))
+    x, y = rng.normal(size=6), rng.normal(size=4)
+    want = A + 0.7 * np.outer(x, y)
+    out = mv.rank_one_update(A, 0.7, x, y)
+    assert out is A
+    np.testing.assert_allclose(A, want, atol=1e-14)
+    B = np.asfortranarray(rng.normal(size=(6, 4)))   # not C-contiguous: numpy fallback
+    want = B + 0.7 * np.outer(x, y)
+    mv.rank_one_update(B, 0.7, x, y)
+    np.testing.assert_allclose(B, want, atol=1e-14)
+
+
+def test_leave_one_out_factors_match_a_dense_computation():
+    rng = np.random.default_rng(9)
+    Phi = rng.normal(size=(40, 12))
+    Y = rng.normal(size=(40, 2))
+    act = np.array([1, 4, 7])
+    alpha = np.full(12, np.inf)
+    alpha[act] = [1e-4, 0.5, 30.0]        # one alpha far below its s_i: the cancelling case
+    G = Phi.T @ Phi
+    Sigma, mu, L, _ = mv.posterior_statistics(G[np.ix_(act, act)], alpha[act], Phi[:, act].T @ Y)
+    S, Q = mv.sparsity_quality_factors(np.diag(G), G[:, act], Phi.T @ Y, L, mu)
+    s, q = mv.sparsity_from_S(S, Q, alpha, act, np.diag(Sigma), mu)
+    for i in range(12):
+        others = [k for k in act if k != i]
+        C = np.eye(40) + (Phi[:, others] / alpha[others]) @ Phi[:, others].T
+        Ci = np.linalg.inv(C)
+        assert s[i] == pytest.approx(Phi[:, i] @ Ci @ Phi[:, i], rel=1e-8)
+        np.testing.assert_allclose(q[i], Phi[:, i] @ Ci @ Y, rtol=1e-7, atol=1e-10)

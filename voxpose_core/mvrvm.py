@@ -51,6 +51,7 @@ import warnings
 
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
+from scipy.linalg.blas import dger
 
 _LOG2PI = np.log(2.0 * np.pi)
 
@@ -218,6 +219,16 @@ def log_marginal_likelihood(N, yCy, logdet_C, beta):
     M = len(beta)
     return float(-0.5 * N * M * _LOG2PI + 0.5 * N * np.sum(np.log(beta))
                  - 0.5 * M * logdet_C - 0.5 * np.sum(beta * yCy))
+
+
+def rank_one_update(A, a, x, y):
+    """A += a * outer(x, y) in place (BLAS ger: no n x m temporary), A float64 ``(n, m)``."""
+    if A.flags.c_contiguous and A.dtype == np.float64:
+        r = dger(a, y, x, a=A.T, overwrite_a=1)   # A.T is Fortran-ordered: updated in place
+        if np.shares_memory(r, A):
+            return A
+    A += a * np.outer(x, y)
+    return A
 
 
 # --------------------------------------------------------------------------- estimator
@@ -434,11 +445,11 @@ class MVRVM:
                 Sk = Sigma[:, k].copy()
                 mk = mu[k].copy()
                 kappa = 1.0 / (Sigma[k, k] + 1.0 / (a_new[j] - alpha[j]))
-                Sigma -= kappa * np.outer(Sk, Sk)
-                mu -= kappa * np.outer(Sk, mk)
+                rank_one_update(Sigma, -kappa, Sk, Sk)
+                rank_one_update(mu, -kappa, Sk, mk)
                 e = GA @ Sk
                 S += kappa * e * e
-                Q += kappa * np.outer(e, mk)
+                rank_one_update(Q, kappa, e, mk)
                 logdet_C += np.log1p(s[j] / a_new[j]) - np.log1p(s[j] / alpha[j])
                 alpha[j] = a_new[j]
             elif np.isfinite(alpha[j]):                              # delete
@@ -446,11 +457,11 @@ class MVRVM:
                 Sk = Sigma[:, k].copy()
                 mk = mu[k].copy()
                 skk = Sigma[k, k]
-                Sigma -= np.outer(Sk, Sk) / skk
-                mu -= np.outer(Sk, mk) / skk
+                rank_one_update(Sigma, -1.0 / skk, Sk, Sk)
+                rank_one_update(mu, -1.0 / skk, Sk, mk)
                 e = GA @ Sk
                 S += e * e / skk
-                Q += np.outer(e, mk) / skk
+                rank_one_update(Q, 1.0 / skk, e, mk)
                 logdet_C -= np.log1p(s[j] / alpha[j])
                 Sigma = np.delete(np.delete(Sigma, k, 0), k, 1)
                 mu = np.delete(mu, k, 0)
@@ -471,7 +482,7 @@ class MVRVM:
                 Sigma = Sn
                 mu = np.vstack([mu - np.outer(v, mi), mi])
                 S -= sii * ej * ej
-                Q -= np.outer(ej, mi)
+                rank_one_update(Q, -1.0, ej, mi)
                 logdet_C += np.log1p(s[j] / a_new[j])   # |C| grows by (1 + s/alpha)
                 GA = np.concatenate([GA, G[:, [j]]], axis=1)
                 act.append(j)
