@@ -64,10 +64,11 @@ def node_env(tmp_path) -> dict:
     return env
 
 
-def start(module: str, args, tmp_path, log_name: str) -> subprocess.Popen:
+def start(module: str, args, tmp_path, log_name: str, **env) -> subprocess.Popen:
     log = open(tmp_path / log_name, "wb")
-    return subprocess.Popen([sys.executable, "-m", module, *args], env=node_env(tmp_path),
-                            stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path)
+    return subprocess.Popen([sys.executable, "-m", module, *args],
+                            env={**node_env(tmp_path), **env}, stdout=log,
+                            stderr=subprocess.STDOUT, cwd=tmp_path)
 
 
 def run(module: str, args, tmp_path, timeout=30) -> subprocess.CompletedProcess:
@@ -88,7 +89,7 @@ def record_and_play(bag_in, tmp_path, chunk_size: int):
     out = tmp_path / "out.mcap"
     params = write_params(tmp_path / "recorder.yaml", "recorder", {
         "output": str(out), "chunk_size": chunk_size, "compression": "zstd",
-        "discovery_period": 0.2})
+        "discovery_period": 0.2, "chunk_sise": 1})  # a typo: warned about, ignored
     rec = start("voxpose_ros.recorder", ["--ros-args", "--params-file", str(params)], tmp_path,
                 "recorder.log")
     try:
@@ -126,6 +127,8 @@ def test_sigterm_recording_holds_every_message_readable_by_rosbags(bag_in, tmp_p
     assert rec.wait(timeout=15) == 0
     log = (tmp_path / "recorder.log").read_text()
     assert f"recording every contract topic to {out}" in log  # the parameter file was read
+    assert f"parameter file {tmp_path / 'recorder.yaml'}: 'chunk_sise' is not a parameter of " \
+           f"node recorder; ignored" in log
     assert f"wrote {N_FRAMES * 3} messages on 3 topics" in log
 
     want = original_messages(bag_in)
@@ -175,7 +178,8 @@ def test_sigkill_recording_recovers_up_to_the_last_chunk(bag_in, tmp_path):
 
 def test_looping_player_latched_rig_for_a_late_recorder_and_topic_selection(bag_in, tmp_path):
     """The player loops until stopped; a recorder started after the player published /rig
-    still gets it (transient local) and records only the topic it was given."""
+    still gets it (transient local) and records only the topic it was given (and runs on the
+    EventsExecutor)."""
     gt = names.GT_JOINT_STATES_TOPIC
     player = start("voxpose_ros.player", [
         "--ros-args", "-p", f"bag:={bag_in}", "-p", "rate:=4.0", "-p", "loop:=true",
@@ -185,7 +189,8 @@ def test_looping_player_latched_rig_for_a_late_recorder_and_topic_selection(bag_
     try:
         time.sleep(1.5)  # the player is up and has published /rig
         rec = start("voxpose_ros.recorder", ["--ros-args", "-p", f"output:={out}",
-                                             "-p", f"topics:=[{gt}]"], tmp_path, "rec.log")
+                                             "-p", f"topics:=[{gt}]"], tmp_path, "rec.log",
+                    VOXPOSE_EXECUTOR="events")  # the other executor of runtime
         try:
             time.sleep(3.0)
             player.send_signal(signal.SIGINT)

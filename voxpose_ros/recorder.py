@@ -121,6 +121,7 @@ class Recorder(Node):
                                  compression=p["compression"])  # BagError: clear, at start
         self._qos = qos.subscription_qos(p["reliability"], p["qos_depth"])
         self._subs = {}
+        self._with_info = runtime.executor_kind() != "events"
         self.counts = {}
         self._rig_text = None
         self._closed = False
@@ -196,8 +197,12 @@ class Recorder(Node):
             self.get_logger().error(f"topic {topic}: {e}; not recorded")
             return
 
-        def on_message(data: bytes, info) -> None:
-            self._write(topic, type_name, definition, data, info)
+        if self._with_info:
+            def on_message(data: bytes, info) -> None:
+                self._write(topic, type_name, definition, data, info)
+        else:  # the EventsExecutor cannot give a MessageInfo: log time = receive time
+            def on_message(data: bytes) -> None:
+                self._write(topic, type_name, definition, data, {})
 
         def incompatible(event) -> None:
             self.get_logger().error(

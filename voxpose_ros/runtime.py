@@ -328,9 +328,18 @@ def request_exit(node, code: int = 0) -> None:
     node._voxpose_exit = int(code)
 
 
+def executor_kind(kind: Optional[str] = None) -> str:
+    """The executor :func:`run_node` uses: ``kind``, else ``$VOXPOSE_EXECUTOR``, else single.
+
+    Nodes may need to know: rclpy 9.1's EventsExecutor fails ("null argument to internal
+    routine") on subscription callbacks that take a MessageInfo.
+    """
+    return (kind or os.environ.get(EXECUTOR_ENV) or "single").lower()
+
+
 def make_executor(kind: Optional[str] = None, context=None):
     """``single`` (default) or ``events`` (rclpy.experimental.EventsExecutor)."""
-    kind = (kind or os.environ.get(EXECUTOR_ENV) or "single").lower()
+    kind = executor_kind(kind)
     if kind == "events":
         from rclpy.experimental import EventsExecutor
 
