@@ -10,6 +10,8 @@ at l = h / 60) go through ``surface.py`` and then:
   measured on ``--rows`` descriptors and extrapolated linearly to 350,000 (the cost of a pass is
   linear in the rows), or measured at 350,000 with ``--full``; eq. 5 features, ms per frame;
 * ``KMeansFeatures``: fit time and ms per frame;
+* ``--fit``: the recommended training recipe end to end (EM on 50,000 rows with float32
+  projections, then one EM step on all rows);
 * ``--q-sweep``: held-out log-likelihood and time per iteration of MPPCA for several latent
   dimensions q (the evidence behind the default q).
 
@@ -150,6 +152,22 @@ def bench_mppca(X, frames, full):
           f"({len(f0)} descriptors)")
 
 
+def bench_fit(X, max_samples=50_000):
+    """The recommended training recipe, end to end: EM on a subset, float32 projections,
+    then one EM step and a scoring pass on all rows."""
+    t, c = time.perf_counter(), time.process_time()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        m = MPPCA(n_components=200, n_latent=10, max_samples=max_samples, dtype=np.float32,
+                  random_state=0).fit(X)
+    h = m.log_likelihood_history_
+    print(f"mppca fit K=200 q=10 float32, EM on {min(max_samples, len(X))} of {len(X)} rows + "
+          f"{m.final_full_steps} full step: {time.perf_counter() - t:.0f} s wall, "
+          f"{time.process_time() - c:.0f} s CPU, {m.n_iter_} iterations, converged={m.converged_}, "
+          f"log-likelihood {h[0]:.2f} -> {m.lower_bound_:.2f} nats/descriptor on all rows; "
+          f"min step {np.diff(h[:m.n_iter_ + 1]).min():+.2e}")
+
+
 def bench_kmeans(X, frames):
     t = time.perf_counter()
     km = KMeansFeatures(n_clusters=200, max_iter=30, random_state=0).fit(X)
@@ -186,6 +204,7 @@ def main():
     ap.add_argument("--rows", type=int, default=50_000, help="descriptors for the EM timing")
     ap.add_argument("--full", action="store_true", help="time EM at 350,000 descriptors")
     ap.add_argument("--q-sweep", action="store_true", help="held-out likelihood against q")
+    ap.add_argument("--fit", action="store_true", help="time the recommended MPPCA training end to end")
     ap.add_argument("--skip", default="", help="comma list of sections to skip: sc,mppca,kmeans")
     a = ap.parse_args()
     import os
@@ -203,6 +222,8 @@ def main():
         print(f"generated {len(X)} descriptors from {n_frames} bodies in {time.perf_counter() - t:.1f} s")
         if "mppca" not in skip:
             bench_mppca(X, frames, a.full)
+        if a.fit:
+            bench_fit(X)
         if "kmeans" not in skip:
             bench_kmeans(X[:50_000], frames[:50_000])
     if a.q_sweep:

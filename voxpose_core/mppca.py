@@ -403,13 +403,18 @@ class MPPCA(_BaseMixtureEM):
         K, the number of PPCA components, i.e. the length of the feature vector (200 in the
         paper, Figure 4 right).
     n_latent : int
-        q, the latent dimension of every component. Default 10: each component then has
-        ``d (q + 1) + 1 - q (q - 1) / 2 = 2156`` free parameters for d = 200, fit from ~1750
-        descriptors x 200 numbers when 350k descriptors share 200 components (a ratio above 150),
-        while the EM cost, linear in q, stays a few seconds per iteration on 2 cores
-        (bench/bench_features.py). Much smaller q (2-5) leaves most of the structure of the
-        200-bin histograms in the isotropic noise, which flattens the responsibilities that
-        eq. 5 averages; much larger q buys little likelihood per unit of cost.
+        q, the latent dimension of every component (the paper does not give it). Default 10,
+        a compromise measured with ``bench/bench_features.py --q-sweep`` (K = 200, 40k training
+        and 10k held-out descriptors of synthetic bodies, 30 EM iterations): the held-out
+        log-likelihood keeps rising with q (-211, -187, -162, -134 nats per descriptor for
+        q = 2, 5, 10, 20: neighbouring 3DSC bins are strongly correlated), but the gap to the
+        training likelihood widens faster (10, 19, 30, 52 nats: with ~200 descriptors per
+        component q = 20 starts to fit noise, each component having
+        ``d (q + 1) + 1 - q (q - 1) / 2`` = 2156 free parameters at q = 10 and 4011 at q = 20),
+        and the cost of an iteration grows with q (1.2, 1.6, 2.2, 3.0 s there). The posteriors
+        that eq. 5 averages are nearly hard at every q (mean largest responsibility 0.99), so
+        the feature vector changes little beyond q = 10. Re-run the sweep on real descriptors
+        when they exist: with 350k descriptors (1750 per component) a larger q may pay off.
     max_iter : int
         Maximum number of EM iterations on the (sub)sample.
     tol : float
@@ -430,10 +435,12 @@ class MPPCA(_BaseMixtureEM):
     n_init : int
         Restarts from different initialisations; the best log-likelihood is kept.
     dtype : {numpy.float64, numpy.float32}
-        Precision of the projection product ``T V``, the dominant cost of an iteration.
-        float32 about halves it at an error of ~1e-4 nats in the log-densities (so the
-        log-likelihood is then monotone only to that precision); every accumulation and all
-        q x q algebra stay float64.
+        Precision of the projection product ``T V``, the dominant cost of an iteration
+        (d x K q multiply-adds per row). float32 runs it ~3.5x faster (single-threaded
+        OpenBLAS, ~1.9x for the whole iteration) at an error of ~1e-4 nats in the
+        log-densities, so the log-likelihood is then monotone only to about that precision;
+        recommended for training on hundreds of thousands of descriptors. Every accumulation,
+        the distances ``|t - mu|^2`` and all q x q algebra stay float64.
     random_state : int, numpy.random.Generator or None
 
     Attributes

@@ -14,9 +14,9 @@ Bin order
 Support (what happens near the centre and beyond the rim)
     A surface voxel at distance ``r`` from the basis voxel votes if and only if
     ``R_min <= r <= R_max``. Voxels inside ``R_min`` (with ``R_min = 2 l``: the basis voxel
-    itself and its 26 neighbours, all closer than 2 l) carry no shape information
-    at the scale of the bins and are the most sensitive to carving noise, so they are dropped, as
-    in Frome et al. 2004; voxels beyond ``R_max`` are outside the support. Every voxel in the
+    itself and its 26 neighbours, all closer than 2 l) carry no shape information at the scale
+    of the bins and are the most sensitive to carving noise, so they are dropped (the reason
+    Frome et al. 2004 introduced R_min); voxels beyond ``R_max`` are outside the support. Every voxel in the
     support casts exactly one vote before weighting, soft or hard.
 
 Soft voting kernel
@@ -30,8 +30,9 @@ Soft voting kernel
     sides. Azimuth wraps around. In radius and elevation the share that would fall outside the
     first or last division is given back to that edge bin, so the total vote stays one. Voxels
     straight above or below the basis voxel (dx = dy = 0) have no azimuth; they spread their
-    vote evenly over the ``n_a`` azimuth bins, which keeps the descriptor exactly equivariant
-    under rotations about z by multiples of ``360 / n_a`` degrees.
+    vote evenly over the ``n_a`` azimuth bins. The descriptor is thus exactly equivariant under
+    the grid-preserving rotations about z whose angle is a multiple of ``360 / n_a`` degrees
+    (180 degrees for n_a = 10): they roll the azimuth axis.
 
 Bin weights
     Every vote into bin ``b`` is multiplied by ``w_b = 1 / cbrt(V_b)``, with ``V_b`` the bin's
@@ -43,8 +44,9 @@ Lookup table
     Voxels lie on a grid, so the (bin, weight) pairs of every integer offset within
     ``R_max / l`` are computed once per (``R_max / l``, ``R_min / l``, divisions, kernel) and
     cached (:func:`offset_table`). Descriptors are then gathered by "voxel -> offset -> bin"
-    indexing as one sparse matrix product: a (B, n_offsets) matrix of voxel-offset incidences
-    times the (n_offsets, n_bins) table; no Python loop over voxels.
+    indexing as one sparse matrix product: a (B, n_rows) matrix of voxel-offset incidences
+    (rows of a cube of offsets that holds every basis-surface pair) times the (n_rows, n_bins)
+    table; no Python loop over voxels.
 """
 
 from __future__ import annotations
