@@ -290,12 +290,18 @@ def test_parse_args_takes_out_params_files_and_overrides():
     assert a.ros_args == ["-r", "__node:=rec2", "--log-level", "warn"] and a.rest == ["extra"]
 
 
-def test_schedule_and_loop_gap():
-    from voxpose_ros.player import loop_gap_ns, schedule
+def test_playback_schedule_rate_order_and_loop_gap():
+    from voxpose_ros.player import Schedule
 
-    assert schedule([10, 10, 2_000_000_010, 1_000_000_010], 2.0) == [0.0, 0.0, 1.0, 1.0]
-    assert schedule([5, 9], 0) == [0.0, 0.0]
-    assert loop_gap_ns([0, 0, 100, 200]) == 100
+    s = Schedule(2.0)
+    times = [10, 10, 2_000_000_010, 1_000_000_010]  # the third is out of order
+    assert [s.due(t) for t in times] == [0.0, 0.0, 1.0, 1.0]
+    s.next_pass()  # 3 distinct times over 2 s: the gap is 1 s of log time, 0.5 s at rate 2
+    assert [s.due(t) for t in (10, 1_000_000_010)] == [1.5, 2.0]
+    fast = Schedule(0)
+    assert [fast.due(t) for t in (5, 9)] == [0.0, 0.0]
+    fast.next_pass()
+    assert fast.due(5) == 0.0
 
 
 def test_environment_defaults_are_set_only_when_unset():

@@ -19,8 +19,6 @@ import fnmatch
 import sys
 import threading
 import time
-from typing import List, Sequence
-
 from rclpy.duration import Duration
 from rclpy.node import Node
 
@@ -54,30 +52,42 @@ DESCRIPTIONS = {
 }
 
 
-def schedule(log_times_ns: Sequence[int], rate: float) -> List[float]:
-    """Seconds after the start at which each message is due (``rate`` 0: all at 0).
+class Schedule:
+    """When each message of a (looping) playback is due, in seconds after the start.
 
-    The first message is due at 0; a message never waits for an earlier log time.
+    Feed the log times of a pass in order to :meth:`due`; :meth:`next_pass` before replaying.
+    The recorded spacing is divided by ``rate`` (0: everything due at once); a message never
+    comes before an earlier one; the next pass starts one mean frame spacing (of the distinct
+    log times) after the last message, so a looped 30 Hz bag stays at 30 Hz.
     """
-    if not log_times_ns:
-        return []
-    if rate <= 0:
-        return [0.0] * len(log_times_ns)
-    t0 = log_times_ns[0]
-    out, latest = [], 0.0
-    for t in log_times_ns:
-        latest = max(latest, (t - t0) / 1e9 / rate)
-        out.append(latest)
-    return out
 
+    def __init__(self, rate: float):
+        self.rate = float(rate)
+        self._offset = 0.0
+        self._reset()
 
-def loop_gap_ns(log_times_ns: Sequence[int]) -> int:
-    """Time between the last message of a pass and the first of the next: the mean spacing of
-    the distinct log times (so a looped 30 Hz bag stays at 30 Hz)."""
-    distinct = sorted(set(log_times_ns))
-    if len(distinct) < 2:
-        return 0
-    return (distinct[-1] - distinct[0]) // (len(distinct) - 1)
+    def _reset(self) -> None:
+        self._t0 = self._last = self._max = None
+        self._latest = 0.0
+        self._distinct = 0
+
+    def due(self, log_time_ns: int) -> float:
+        if self._t0 is None:
+            self._t0 = self._max = log_time_ns
+        self._max = max(self._max, log_time_ns)
+        if log_time_ns != self._last:
+            self._distinct += 1
+            self._last = log_time_ns
+        if self.rate <= 0:
+            return 0.0
+        self._latest = max(self._latest, (log_time_ns - self._t0) / 1e9 / self.rate)
+        return self._offset + self._latest
+
+    def next_pass(self) -> None:
+        if self.rate > 0 and self._distinct > 1:
+            gap = (self._max - self._t0) / (self._distinct - 1) / 1e9 / self.rate
+            self._offset += self._latest + gap
+        self._reset()
 
 
 class Player(Node):
@@ -151,26 +161,23 @@ class Player(Node):
             if self._stop.wait(self.params["start_delay"]):
                 return
             topics = list(self._pubs)
-            log_times = [m[2] for m in self._reader.raw_messages(topics)]
-            due = schedule(log_times, self.params["rate"])
             rate = self.params["rate"]
-            gap = loop_gap_ns(log_times) / 1e9 / rate if rate > 0 else 0.0
-            passes = 0
+            clock = Schedule(rate)
+            looping = " in a loop" if self.params["loop"] else ""
+            self.get_logger().info(f"playing {len(topics)} topics from {self.params['bag']} "
+                                   f"at rate {rate or 'max'}{looping}")
             start = time.monotonic()
-            self.get_logger().info(f"playing {len(log_times)} messages on {len(topics)} topics "
-                                   f"from {self.params['bag']} at rate {rate or 'max'}")
             while not self._stop.is_set():
-                for (topic, _type, _lt, _pt, data), at in zip(
-                        self._reader.raw_messages(topics), due):
-                    wait = start + at - time.monotonic()
+                sent = self.sent
+                for topic, _type, log_time, _pt, data in self._reader.raw_messages(topics):
+                    wait = start + clock.due(log_time) - time.monotonic()
                     if wait > 0 and self._stop.wait(wait):
                         return
                     self._pubs[topic].publish(data)
                     self.sent += 1
-                passes += 1
-                if not self.params["loop"]:
+                if not self.params["loop"] or self.sent == sent:
                     break
-                start += (due[-1] if due else 0.0) + gap
+                clock.next_pass()
             self._finish()
         except Exception as e:  # the node says why it stopped, then exits non-zero
             self.get_logger().error(f"playing {self.params['bag']}: {type(e).__name__}: {e}")
