@@ -49,6 +49,20 @@ _NODE_KEYS = {"name", "module", "function", "executable", "args", "parameters", 
 _TOP_KEYS = {"nodes", "stop_timeout", "env"}
 
 
+# How a `module:` node runs: its main() (with sys.argv as for `python -m`); a module that is not
+# there is one line, not a traceback.
+_RUN_MODULE = """import importlib, sys
+sys.argv[0] = {module!r}
+try:
+    m = importlib.import_module({module!r})
+except ModuleNotFoundError as e:
+    if e.name and {module!r}.startswith(e.name):
+        sys.exit(f"voxpose launch: no module {module!r} ({{e}})")
+    raise
+sys.exit(m.{func}())
+"""
+
+
 class LaunchError(VoxposeError):
     """A launch file that cannot be used; the message names the file, node and field."""
 
@@ -120,10 +134,9 @@ def load_config(path) -> LaunchConfig:
         if not isinstance(args, list):
             raise LaunchError(f"{where}: 'args' must be a list")
         if "module" in n:
-            func = n.get("function", "main")
-            code = (f"import sys, importlib; sys.argv[0] = {n['module']!r}; "
-                    f"sys.exit(importlib.import_module({n['module']!r}).{func}())")
-            command = [sys.executable, "-c", code]
+            command = [sys.executable, "-c", _RUN_MODULE.format(module=str(n["module"]),
+                                                              func=str(n.get("function",
+                                                                             "main")))]
         else:
             command = [str(n["executable"])]
         command += [str(a) for a in args]
