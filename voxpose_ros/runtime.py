@@ -435,6 +435,11 @@ def run_node(node_factory: Callable, args: Optional[List[str]] = None, name: Opt
                       f"({_kind(v)}; use a bool, integer, double, string or a list of one)")
             return 2
 
+    kind = executor_kind(executor)
+    if kind not in ("single", "events"):
+        log.error(f"{EXECUTOR_ENV}={kind!r}: expected 'single' or 'events'")
+        return 2
+    os.environ[EXECUTOR_ENV] = kind  # nodes that care (the recorder) see the same choice
     _SOURCES.clear()
     _SOURCES.update(sources)
     signals = _Signals()
@@ -474,7 +479,7 @@ def run_node(node_factory: Callable, args: Optional[List[str]] = None, name: Opt
     for k in sorted(own - declared):
         node.get_logger().warning(f"{sources[k]}: '{k}' is not a parameter of node "
                                   f"{node.get_name()}; ignored")
-    ex = make_executor(executor)
+    ex = make_executor(kind)
     ex.add_node(node)
     try:
         while getattr(node, "_voxpose_exit", None) is None and not signals.event.is_set():
