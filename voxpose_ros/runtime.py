@@ -19,6 +19,19 @@
 A node asks to end with :func:`request_exit`; :func:`run_node` then returns its exit code. A
 node may define ``close()``, called once before it is destroyed (the recorder finishes its bag
 there) and ``drain_sec``, how long to keep taking already received messages after a signal.
+
+A node module, in full::
+
+    class Carver(Node):
+        NODE_NAME = "carver"
+
+        def __init__(self, **kwargs):                 # kwargs: parameter_overrides
+            super().__init__(self.NODE_NAME, **kwargs)
+            self.params = runtime.declare(self, {"min_views": 0, "slop_ms": 1.0})
+            ...
+
+    def main(args=None) -> int:
+        return runtime.run_node(Carver, args)
 """
 
 from __future__ import annotations
