@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import multivariate_normal
 
-from voxpose_core.mppca import (MPPCA, ConvergenceWarning, local_ppca, log_responsibilities,
+from voxpose_core.mppca import (MPPCA, ConvergenceWarning, local_ppca, responsibilities,
                                 ppca_log_prob, ppca_precompute)
 
 
@@ -51,10 +51,11 @@ def test_whitened_loadings_reproduce_woodbury_term():
         assert np.allclose(chol[k] @ chol[k].T, M)
 
 
-def test_log_responsibilities_are_stable():
+def test_responsibilities_are_stable():
     log_prob = np.array([[-1000.0, -1001.0], [5.0, -np.inf]])
-    lr, ln = log_responsibilities(log_prob, np.log([0.5, 0.5]))
-    assert np.allclose(np.exp(lr).sum(1), 1.0)
+    r, ln = responsibilities(log_prob, np.log([0.5, 0.5]))
+    assert np.allclose(r.sum(1), 1.0)
+    assert r[0, 0] == pytest.approx(1 / (1 + np.exp(-1))) and r[1, 1] == 0.0
     assert np.isfinite(ln).all() and ln[0] == pytest.approx(-1000 + np.log(0.5 * (1 + np.exp(-1))))
 
 

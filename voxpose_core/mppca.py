@@ -179,26 +179,30 @@ def ppca_log_prob(X: np.ndarray, means: np.ndarray, W: np.ndarray, sigma2: np.nd
     return _log_prob_and_projections(X, np.einsum("nd,nd->n", X, X), means, V, sigma2, log_det)[0]
 
 
-def log_responsibilities(log_prob: np.ndarray, log_weights: np.ndarray):
-    """Normalise in the log domain.
+def responsibilities(log_prob: np.ndarray, log_weights: np.ndarray):
+    """Posterior responsibilities, normalised in the log domain (log-sum-exp).
 
     Parameters
     ----------
     log_prob : ndarray of shape (n, K)
+        ``log p(x | k)``.
     log_weights : ndarray of shape (K,)
+        ``log pi_k``.
 
     Returns
     -------
-    log_resp : ndarray of shape (n, K)
-        ``log p(k | x)``.
+    resp : ndarray of shape (n, K)
+        ``p(k | x)``, rows summing to one.
     log_norm : ndarray of shape (n,)
         ``log p(x)``.
     """
     joint = log_prob + log_weights[None]
-    top = np.max(joint, axis=1, keepdims=True)  # log-sum-exp, shifted by the row maximum
+    top = np.max(joint, axis=1, keepdims=True)  # shift by the row maximum: no overflow
     top = np.where(np.isfinite(top), top, 0.0)
-    log_norm = np.log(np.exp(joint - top).sum(axis=1)) + top[:, 0]
-    return joint - log_norm[:, None], log_norm
+    unnorm = np.exp(joint - top, out=joint)
+    total = unnorm.sum(axis=1)
+    resp = np.divide(unnorm, total[:, None], out=unnorm)  # reuses the exponentials
+    return resp, np.log(total) + top[:, 0]
 
 
 def _weighted_projection_sums(X: np.ndarray, R: sp.csr_matrix, z: np.ndarray,
@@ -587,11 +591,10 @@ class MPPCA(_BaseMixtureEM):
             x_sq = np.einsum("nd,nd->n", Xb, Xb)
             log_prob, z = _log_prob_and_projections(Xb, x_sq, self._means_c, self._V,
                                                        self.noise_variance_, self._log_det, self._V_aug)
-            log_resp, log_norm = log_responsibilities(log_prob, self._log_weights)
+            R, log_norm = responsibilities(log_prob, self._log_weights)
             total += log_norm.sum()
             if not stats:
                 continue
-            R = np.exp(log_resp)
             R[R < _R_EPS] = 0.0
             Rs = sp.csr_matrix(R)  # a handful of components per row
             acc["nk"] += np.asarray(Rs.sum(axis=0)).ravel()
@@ -603,7 +606,7 @@ class MPPCA(_BaseMixtureEM):
             idx = np.argpartition(log_norm, m - 1)[:m]
             worst_ll = np.concatenate([worst_ll, log_norm[idx]])
             worst_x = np.concatenate([worst_x, Xb[idx]])
-            worst_k = np.concatenate([worst_k, np.argmax(log_resp[idx], axis=1)])
+            worst_k = np.concatenate([worst_k, np.argmax(R[idx], axis=1)])
             keep = np.argsort(worst_ll)[:_N_WORST]
             worst_ll, worst_x, worst_k = worst_ll[keep], worst_x[keep], worst_k[keep]
         if stats:
@@ -636,7 +639,7 @@ class MPPCA(_BaseMixtureEM):
 
     # -- public inference ---------------------------------------------------------------------
 
-    def _log_resp_blocks(self, X, with_start=False):
+    def _resp_blocks(self, X, with_start=False):
         X = self._validate_data(X)
         starts, rows = self._blocks(len(X))
         for a in starts:
@@ -644,12 +647,12 @@ class MPPCA(_BaseMixtureEM):
             log_prob, _ = _log_prob_and_projections(Xb, np.einsum("nd,nd->n", Xb, Xb), self._means_c,
                                                     self._V, self.noise_variance_, self._log_det,
                                                     self._V_aug)
-            out = log_responsibilities(log_prob, self._log_weights)
+            out = responsibilities(log_prob, self._log_weights)
             yield (a, out) if with_start else out
 
     def score_samples(self, X: np.ndarray) -> np.ndarray:
         """Log-density ``log p(t)`` of every row, shape (n,)."""
-        return np.concatenate([ln for _, ln in self._log_resp_blocks(X)] or [np.zeros(0)])
+        return np.concatenate([ln for _, ln in self._resp_blocks(X)] or [np.zeros(0)])
 
     def score(self, X: np.ndarray) -> float:
         """Mean log-likelihood per row."""
@@ -658,7 +661,7 @@ class MPPCA(_BaseMixtureEM):
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """Responsibilities ``p(i | t_n)``, shape (n, K), rows summing to one."""
         K = len(self.weights_)
-        return np.concatenate([np.exp(lr) for lr, _ in self._log_resp_blocks(X)] or [np.zeros((0, K))])
+        return np.concatenate([r for r, _ in self._resp_blocks(X)] or [np.zeros((0, K))])
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """Most responsible component of every row, shape (n,)."""
@@ -705,7 +708,7 @@ class MPPCA(_BaseMixtureEM):
         frame_index, n_frames = check_frame_index(frame_index, len(X), n_frames)
         # block by block, so that the (n, K) responsibilities of a whole sequence never coexist
         out = np.zeros((n_frames, len(self.weights_)))
-        for a, (log_resp, _) in self._log_resp_blocks(X, with_start=True):
-            out += frame_sums(np.exp(log_resp), frame_index[a:a + len(log_resp)], n_frames)
+        for a, (resp, _) in self._resp_blocks(X, with_start=True):
+            out += frame_sums(resp, frame_index[a:a + len(resp)], n_frames)
         counts = np.bincount(frame_index, minlength=n_frames)
         return out / np.maximum(counts, 1)[:, None]  # eq. 5 per frame
