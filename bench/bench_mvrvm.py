@@ -127,7 +127,7 @@ def mocap_encodings():
     from voxpose_core.metrics import torso_rotation_rms_deg, wrapped_abs_deg
     rng = np.random.default_rng(0)
     parts = {"tr_a": [], "tr_x": [], "te_a": [], "te_x": []}
-    names = ["01_01", "09_12", "05_01", "07_03", "09_05", "13_11"]
+    names = ["01_01", "09_12", "05_01", "07_03", "09_05", "13_11", "131_01", "131_02", "12_02"]
     for n in names:
         cm = load_motion(mocap_path(n), fps=30)
         a, p = cm.angles(), cm.joint_positions()

@@ -229,8 +229,8 @@ def test_leave_one_out_factors_match_a_dense_computation():
     alpha = np.full(12, np.inf)
     alpha[act] = [1e-4, 0.5, 30.0]        # one alpha far below its s_i: the cancelling case
     G = Phi.T @ Phi
-    Sigma, mu, L, _ = mv.posterior_statistics(G[np.ix_(act, act)], alpha[act], Phi[:, act].T @ Y)
-    S, Q = mv.sparsity_quality_factors(np.diag(G), G[:, act], Phi.T @ Y, L, mu)
+    Sigma, mu, Linv, _ = mv.posterior_statistics(G[np.ix_(act, act)], alpha[act], Phi[:, act].T @ Y)
+    S, Q = mv.sparsity_quality_factors(np.diag(G), G[:, act], Phi.T @ Y, Linv, mu)
     s, q = mv.sparsity_from_S(S, Q, alpha, act, np.diag(Sigma), mu)
     for i in range(12):
         others = [k for k in act if k != i]

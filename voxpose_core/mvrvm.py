@@ -101,7 +101,7 @@ def posterior_statistics(G_AA, alpha, PhiTY_A):
     -------
     Sigma : ``(K, K)`` = (A + Phi_A^T Phi_A)^-1 (posterior covariance of w_m over sigma_m^2).
     mu : ``(K, M)`` = Sigma Phi_A^T Y, the posterior means (columns are outputs).
-    L : ``(K, K)`` lower Cholesky factor of Sigma^-1.
+    Linv : ``(K, K)`` inverse of the lower Cholesky factor L of Sigma^-1 (Sigma = Linv^T Linv).
     logdet_C : float, log|C| = log|Sigma^-1| - sum(log alpha), C = I + Phi A^-1 Phi^T.
     """
     P = G_AA + np.diag(alpha)
@@ -113,25 +113,27 @@ def posterior_statistics(G_AA, alpha, PhiTY_A):
     Sigma = Linv.T @ Linv
     mu = cho_solve((L, True), PhiTY_A)
     logdet_C = 2.0 * np.sum(np.log(np.diag(L))) - np.sum(np.log(alpha))
-    return Sigma, mu, L, logdet_C
+    return Sigma, mu, Linv, logdet_C
 
 
-def sparsity_quality_factors(G_diag, G_cA, PhiTY, L, mu):
+def sparsity_quality_factors(G_diag, G_cA, PhiTY, Linv, mu):
     """S_i = phi_i^T C^-1 phi_i and Q_im = phi_i^T C^-1 y_m for every candidate, from scratch.
 
-    Uses C^-1 = I - Phi_A Sigma Phi_A^T (Woodbury, unit noise after whitening).
+    Uses C^-1 = I - Phi_A Sigma Phi_A^T (Woodbury, unit noise after whitening), with the
+    quadratic form as a sum of squares ||Linv g_i||^2 (one matrix product, no cancellation
+    inside it).
 
     Parameters
     ----------
     G_diag : ``(Nc,)`` phi_i^T phi_i;  G_cA : ``(Nc, K)`` Phi^T Phi_A;  PhiTY : ``(Nc, M)``;
-    L : ``(K, K)`` Cholesky factor of Sigma^-1;  mu : ``(K, M)``.
+    Linv : ``(K, K)`` from ``posterior_statistics``;  mu : ``(K, M)``.
 
     Returns
     -------
     S : ``(Nc,)``, Q : ``(Nc, M)``.
     """
-    Z = solve_triangular(L, G_cA.T, lower=True)
-    return G_diag - np.sum(Z * Z, axis=0), PhiTY - G_cA @ mu
+    Z = G_cA @ Linv.T
+    return G_diag - np.sum(Z * Z, axis=1), PhiTY - G_cA @ mu
 
 
 def sparsity_from_S(S, Q, alpha, active=None, sigma_diag=None, mu=None):
@@ -261,7 +263,7 @@ class MVRVM:
     span_tol : float, default 1e-10
         Never add a candidate with S_i < span_tol * ||phi_i||^2: numerically in the span of the
         model, where S_i is mostly round-off.
-    drift_tol : float, default 1e-4
+    drift_tol : float, default 1e-3
         Recompute everything from scratch as soon as Sigma and S, which are updated by separate
         rank-one formulas, disagree on some gamma_i = 1 - alpha_i Sigma_ii = S_i / alpha_i by
         more than this: with near-duplicate inputs and wide kernels Sigma^-1 reaches condition
@@ -295,7 +297,7 @@ class MVRVM:
     """
 
     def __init__(self, kernel="rbf", width=None, gamma=None, bias=True, max_iter=5000,
-                 tol=1e-2, refresh_every=200, align_tol=1e-3, noise_floor=1e-3, span_tol=1e-10, drift_tol=1e-4,
+                 tol=1e-2, refresh_every=200, align_tol=1e-3, noise_floor=1e-3, span_tol=1e-10, drift_tol=1e-3,
                  verbose=False):
         self.drift_tol = drift_tol
         self.noise_floor = noise_floor
@@ -390,8 +392,8 @@ class MVRVM:
 
         def refresh():
             A = np.array(act)
-            Sigma, mu, L, logdet_C = posterior_statistics(G[np.ix_(A, A)], alpha[A], PhiTY[A])
-            S, Q = sparsity_quality_factors(G_diag, G[:, A], PhiTY, L, mu)
+            Sigma, mu, Linv, logdet_C = posterior_statistics(G[np.ix_(A, A)], alpha[A], PhiTY[A])
+            S, Q = sparsity_quality_factors(G_diag, G[:, A], PhiTY, Linv, mu)
             return Sigma, mu, S, Q, logdet_C
 
         def drift(S, alpha, act, sigma_diag):
