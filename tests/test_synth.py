@@ -104,3 +104,24 @@ def test_bad_bvh_is_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "x.bvh" in err and "Traceback" not in err
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_yaw_turns_heading_and_joints_only(tmp_path):
+    """A motion turned about the vertical keeps every local angle; heading and joints turn."""
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    assert main(["synth", "--bvh", "07_01", "--out", str(a), "--cameras", "3", "--frames", "0:5"]) == 0
+    assert main(["synth", "--bvh", "07_01", "--out", str(b), "--cameras", "3", "--frames", "0:5",
+                 "--yaw", "150"]) == 0
+    _, A = BagReader(str(a)).joint_states(names.GT_JOINT_STATES_TOPIC)
+    _, B = BagReader(str(b)).joint_states(names.GT_JOINT_STATES_TOPIC)
+    h = names.HEADING_INDEX
+    d = np.degrees(np.angle(np.exp(1j * (B[:, h] - A[:, h]))))
+    np.testing.assert_allclose(d, 150.0, atol=1e-9)
+    others = [i for i in range(42) if i != h]
+    np.testing.assert_allclose(B[:, others], A[:, others], atol=1e-12)
+    ja = np.stack([f.gt_joints for f in BagReader(str(a)).frames()])
+    jb = np.stack([f.gt_joints for f in BagReader(str(b)).frames()])
+    # Same body shape: pairwise joint distances are unchanged by the turn.
+    da = np.linalg.norm(ja[:, :, None] - ja[:, None], axis=-1)
+    db = np.linalg.norm(jb[:, :, None] - jb[:, None], axis=-1)
+    np.testing.assert_allclose(db, da, atol=1e-9)

@@ -57,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", default=None,
                    help="segmentation noise, e.g. 'salt=0.01,erode=1,holes=3' (default none)")
     s.add_argument("--seed", type=int, default=0, help="seed of the noise models")
+    s.add_argument("--yaw", type=float, default=0.0,
+                   help="turn the whole motion about the vertical by this many degrees")
 
     c = parsers["carve"]
     c.add_argument("--bag", required=True)

@@ -104,8 +104,24 @@ def build_rig(rig_path=None, cameras=None, radius=None):
     return circular_rig(n=cameras or 6, **kw)
 
 
+def rotate_about_vertical(yaw, positions, rotations, joints, angles):
+    """Turn a whole motion about the world z axis by ``yaw`` radians.
+
+    World z is the BVH y axis, so the root's rotation R = Ry(h) Rx(p) Rz(r) becomes
+    Ry(h + yaw) Rx(p) Rz(r): only the heading (``torso_y``) changes; every local angle stays.
+    Used to cover all headings in training data.
+    """
+    from .names import HEADING_INDEX
+
+    c, s = np.cos(yaw), np.sin(yaw)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    angles = angles.copy()
+    angles[:, HEADING_INDEX] = np.angle(np.exp(1j * (angles[:, HEADING_INDEX] + yaw)))
+    return positions @ Rz.T, Rz @ rotations, joints @ Rz.T, angles
+
+
 def synthesize(bvh, out, rig, height=1.75, fps=30.0, frames=None, noise=None, seed=0,
-               placement="auto", start_ns=DEFAULT_START_NS, progress=True):
+               placement="auto", start_ns=DEFAULT_START_NS, progress=True, yaw_deg=0.0):
     """Render a synthetic bag. Returns a dict summary (frames, seconds, rates, placement)."""
     from .bag import BagWriter
     from .body import BodyModel
@@ -125,6 +141,9 @@ def synthesize(bvh, out, rig, height=1.75, fps=30.0, frames=None, noise=None, se
     joints14 = motion.joint_positions()
     angles = motion.angles()
     root = list(joint_names).index("Hips")
+    if yaw_deg:
+        positions, rotations, joints14, angles = rotate_about_vertical(
+            np.radians(yaw_deg), positions, rotations, joints14, angles)
 
     cams = list(rig)
     centres_xy = np.mean([c.centre[:2] for c in cams], axis=0)
@@ -201,7 +220,7 @@ def run_synth(args) -> int:
     bvh = resolve_bvh(args.bvh)
     rig = build_rig(args.rig, args.cameras, args.radius)
     s = synthesize(bvh, args.out, rig, height=args.height, fps=args.fps, frames=args.frames,
-                   noise=args.noise, seed=args.seed)
+                   noise=args.noise, seed=args.seed, yaw_deg=args.yaw)
     print(f"voxpose synth: wrote {s['bag']}: {s['frames']} frames x {s['cameras']} cameras at "
           f"{s['fps']:g} Hz, subject {s['height']:.2f} m, placement {s['placement']}, "
           f"{s['seconds']:.1f} s ({s['frames_per_second']:.0f} frames/s, rendering "
