@@ -139,7 +139,13 @@ def mocap_encodings():
     seam = np.abs(At[:, TORSO_Y]) > np.deg2rad(150)
     print(f"CMU mocap {names} at 30 fps: {len(A)} train / {len(At)} test frames "
           f"({seam.sum()} test frames with |heading| > 150 deg)")
-    w = 0.5 * median_distance(X)
+    med = median_distance(X)
+    p = PosePCA(variance=0.90).fit(A)
+    t = time.perf_counter()
+    w, scores = select_width(X, p.transform(A), [0.25 * med, 0.5 * med, med], val_fraction=0.2)
+    print(f"  select_width (torso6d codes, random 20% hold-out): "
+          f"{[(round(s['width'], 3), round(s['val_rmse'], 4), s['n_relevance']) for s in scores]}"
+          f" -> {w:.3f} ({time.perf_counter() - t:.1f} s)")
     for enc, keep, scale in [("raw", False, False), ("sincos", False, False),
                              ("torso6d", False, False), ("torso6d", False, True),
                              ("torso6d", True, False)]:
@@ -149,7 +155,8 @@ def mocap_encodings():
         est = p.inverse_transform(r.predict(Xt))
         d = wrapped_abs_deg(est[:, TORSO_Y], At[:, TORSO_Y])
         print(f"  {enc:8s} keep_torso={keep!s:5s} scale={scale!s:5s} M={p.n_components_:2d}: "
-              f"PCA recon mean {mean_rms_deg(rec, At):.2f} | MVRVM ({r.n_relevance_} RVs, "
+              f"PCA recon mean {mean_rms_deg(rec, At):.2f} | MVRVM ({r.n_relevance_} RVs = "
+              f"{100 * r.n_relevance_ / len(A):.0f}%, "
               f"{r.fit_seconds_:.1f} s) mean {mean_rms_deg(est, At):.2f}, heading "
               f"{heading_rms_deg(est, At):.2f} (near seam {np.sqrt(np.mean(d[seam] ** 2)):.2f},"
               f" max {d.max():.1f}), torso rotation {torso_rotation_rms_deg(est, At):.2f} deg")

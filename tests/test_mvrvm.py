@@ -238,3 +238,15 @@ def test_leave_one_out_factors_match_a_dense_computation():
         Ci = np.linalg.inv(C)
         assert s[i] == pytest.approx(Phi[:, i] @ Ci @ Phi[:, i], rel=1e-8)
         np.testing.assert_allclose(q[i], Phi[:, i] @ Ci @ Y, rtol=1e-7, atol=1e-10)
+
+
+def test_constant_output_is_fitted_without_overflow():
+    import warnings
+    X, _, Y = sinc_problem(120, seed=10)
+    for c in (0.0, 3.0):
+        Yc = np.column_stack([Y[:, 0], np.full(len(Y), c)])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            m = MVRVM(width=1.5).fit(X, Yc)
+        np.testing.assert_allclose(m.predict(X[:5])[:, 1], c, atol=1e-6)
+        assert np.all(np.isfinite(m.beta_))

@@ -372,7 +372,9 @@ class MVRVM:
         # Initial noise: 10% of each output's variance (Tipping & Faul); outputs with zero
         # variance get a tiny noise instead of a division by zero.
         var = np.var(Y, axis=0)
-        beta = 1.0 / np.maximum(0.1 * var, 1e-12 * np.maximum(yTy / N, 1e-300))
+        # a constant output (zero variance) gets a tiny reference variance, not a 1/0
+        var = np.maximum(var, 1e-12 * (var.max() if var.max() > 0 else 1.0))
+        beta = 1.0 / (0.1 * var)
         # Noise floor: sigma_m >= noise_floor * std(y_m). Without it a nearly noise-free output
         # drives alpha to ~1e-8 and Sigma^-1 to a condition number past double precision.
         beta_max = 1.0 / np.maximum(self.noise_floor**2 * var, 1e-300)
