@@ -10,8 +10,8 @@ at l = h / 60) go through ``surface.py`` and then:
   measured on ``--rows`` descriptors and extrapolated linearly to 350,000 (the cost of a pass is
   linear in the rows), or measured at 350,000 with ``--full``; eq. 5 features, ms per frame;
 * ``KMeansFeatures``: fit time and ms per frame;
-* ``--fit``: the recommended training recipe end to end (EM on 50,000 rows with float32
-  projections, then one EM step on all rows);
+* ``--fit``: the recommended training recipe end to end (EM on ``--fit-samples`` rows with
+  float32 projections, then one EM step on all rows);
 * ``--q-sweep``: held-out log-likelihood and time per iteration of MPPCA for several latent
   dimensions q (the evidence behind the default q).
 
@@ -152,7 +152,7 @@ def bench_mppca(X, frames, full):
           f"({len(f0)} descriptors)")
 
 
-def bench_fit(X, max_samples=50_000):
+def bench_fit(X, max_samples):
     """The recommended training recipe, end to end: EM on a subset, float32 projections,
     then one EM step and a scoring pass on all rows."""
     t, c = time.perf_counter(), time.process_time()
@@ -164,8 +164,9 @@ def bench_fit(X, max_samples=50_000):
     print(f"mppca fit K=200 q=10 float32, EM on {min(max_samples, len(X))} of {len(X)} rows + "
           f"{m.final_full_steps} full step: {time.perf_counter() - t:.0f} s wall, "
           f"{time.process_time() - c:.0f} s CPU, {m.n_iter_} iterations, converged={m.converged_}, "
-          f"log-likelihood {h[0]:.2f} -> {m.lower_bound_:.2f} nats/descriptor on all rows; "
-          f"min step {np.diff(h[:m.n_iter_ + 1]).min():+.2e}")
+          f"log-likelihood on the subset {h[0]:.2f} -> {h[m.n_iter_]:.2f} (smallest EM step "
+          f"{np.diff(h[:m.n_iter_ + 1]).min():+.2e}), on all rows {h[m.n_iter_ + 1]:.2f} before and "
+          f"{m.lower_bound_:.2f} nats/descriptor after the full step")
 
 
 def bench_kmeans(X, frames):
@@ -205,6 +206,7 @@ def main():
     ap.add_argument("--full", action="store_true", help="time EM at 350,000 descriptors")
     ap.add_argument("--q-sweep", action="store_true", help="held-out likelihood against q")
     ap.add_argument("--fit", action="store_true", help="time the recommended MPPCA training end to end")
+    ap.add_argument("--fit-samples", type=int, default=100_000, help="EM subset of --fit")
     ap.add_argument("--skip", default="", help="comma list of sections to skip: sc,mppca,kmeans")
     a = ap.parse_args()
     import os
@@ -213,7 +215,7 @@ def main():
     skip = set(a.skip.split(","))
     if "sc" not in skip:
         bench_shape_context(a.frames)
-    if not {"mppca", "kmeans"} <= skip:
+    if not {"mppca", "kmeans"} <= skip or a.fit:
         rows = 350_000 if a.full else a.rows
         n_frames = int(np.ceil(rows / 200))
         t = time.perf_counter()
@@ -223,7 +225,7 @@ def main():
         if "mppca" not in skip:
             bench_mppca(X, frames, a.full)
         if a.fit:
-            bench_fit(X)
+            bench_fit(X, a.fit_samples)
         if "kmeans" not in skip:
             bench_kmeans(X[:50_000], frames[:50_000])
     if a.q_sweep:

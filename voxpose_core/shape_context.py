@@ -265,9 +265,11 @@ def incidence_matrix(surface_idx: np.ndarray, basis_idx: np.ndarray, table: Offs
     # row(s - b) = L(s - lo) - L(b - lo) + L(half): one subtraction per pair, no clipping.
     ls = _linear(s - lo, sides)
     lb = _linear(b - lo, sides) - _linear(np.array(half), sides)
-    rows = (ls[None, :] - lb[:, None]).ravel()
     n_b, n_s = len(b), len(s)
-    indptr = np.arange(n_b + 1, dtype=np.int64) * n_s
+    # int32 indices when they fit, as scipy would otherwise copy them down to int32 itself
+    idx_t = np.int32 if max(lookup.shape[0], n_b * n_s) < 2 ** 31 - 1 else np.int64
+    rows = (ls.astype(idx_t)[None, :] - lb.astype(idx_t)[:, None]).ravel()
+    indptr = np.arange(n_b + 1, dtype=idx_t) * idx_t(n_s)
     inc = sp.csr_matrix((np.ones(n_b * n_s), rows, indptr), shape=(n_b, lookup.shape[0]))
     return inc, lookup
 
