@@ -12,6 +12,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+__all__ = [
+    "KMeansFeatures", "kmeans", "kmeans_plusplus", "nearest_centres", "squared_distances",
+    "soft_votes", "frame_means", "frame_sums", "check_frame_index",
+]
+
 # Rows per block when distances to all centres are formed: bounds memory at ~16 MB per block
 # for k = 200 whatever the number of samples.
 _BLOCK = 8192

@@ -50,6 +50,11 @@ import scipy.sparse as sp
 from .kmeans_features import (_check_rng, check_frame_index, frame_sums, kmeans, kmeans_plusplus,
                               nearest_centres)
 
+__all__ = [
+    "MPPCA", "ConvergenceWarning", "ppca_log_prob", "ppca_precompute", "ppca_m_step",
+    "augmented_loadings", "responsibilities", "local_ppca",
+]
+
 _LOG_2PI = np.log(2.0 * np.pi)
 # Elements per block of the (rows, K, q) projection array: ~64 MB in float64.
 _BLOCK_ELEMENTS = 1 << 23

@@ -16,8 +16,8 @@ Support (what happens near the centre and beyond the rim)
     ``R_min <= r <= R_max``. Voxels inside ``R_min`` (with ``R_min = 2 l``: the basis voxel
     itself and its 26 neighbours, all closer than 2 l) carry no shape information at the scale
     of the bins and are the most sensitive to carving noise, so they are dropped (the reason
-    Frome et al. 2004 introduced R_min); voxels beyond ``R_max`` are outside the support. Every voxel in the
-    support casts exactly one vote before weighting, soft or hard.
+    Frome et al. 2004 introduced R_min); voxels beyond ``R_max`` are outside the support.
+    Every voxel in the support casts exactly one vote before weighting, soft or hard.
 
 Soft voting kernel
     Each voxel's position is expressed in continuous bin coordinates
@@ -56,6 +56,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+
+__all__ = [
+    "ShapeContext3D", "OffsetTable", "offset_table", "shell_radii", "bin_volumes",
+    "incidence_matrix",
+]
 
 # Relative slack on the support radii: R_max / l is usually an integer (20 for l = h / 60)
 # computed in floating point, and offsets exactly on the rim must stay inside.
