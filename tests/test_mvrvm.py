@@ -250,3 +250,30 @@ def test_constant_output_is_fitted_without_overflow():
             m = MVRVM(width=1.5).fit(X, Yc)
         np.testing.assert_allclose(m.predict(X[:5])[:, 1], c, atol=1e-6)
         assert np.all(np.isfinite(m.beta_))
+
+
+def test_add_reestimate_delete_updates_equal_recomputation():
+    rng = np.random.default_rng(11)
+    Phi = rng.normal(size=(40, 12))
+    Y = rng.normal(size=(40, 3))
+    G, PhiTY = Phi.T @ Phi, Phi.T @ Y
+
+    def exact(act, alpha):
+        act = np.array(act)
+        Sigma, mu, Linv, _ = mv.posterior_statistics(G[np.ix_(act, act)], alpha, PhiTY[act])
+        S, Q = mv.sparsity_quality_factors(np.diag(G), G[:, act], PhiTY, Linv, mu)
+        return Sigma, mu, S, Q
+
+    def same(state, ref):
+        for a, b in zip(state, ref):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-11)
+
+    Sigma, mu, S, Q = exact([1, 4], np.array([2.0, 0.3]))
+    GA = G[:, [1, 4]].copy()
+    Sigma, mu, GA = mv.add_basis(Sigma, mu, S, Q, GA, G[:, 7], 7, 5.0)
+    same((Sigma, mu, S, Q), exact([1, 4, 7], np.array([2.0, 0.3, 5.0])))
+    mv.reestimate_basis(Sigma, mu, S, Q, GA, 0, 2.0, 0.01)
+    same((Sigma, mu, S, Q), exact([1, 4, 7], np.array([0.01, 0.3, 5.0])))
+    Sigma, mu, GA = mv.delete_basis(Sigma, mu, S, Q, GA, 1)
+    same((Sigma, mu, S, Q), exact([1, 7], np.array([0.01, 5.0])))
+    np.testing.assert_array_equal(GA, G[:, [1, 7]])

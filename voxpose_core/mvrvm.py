@@ -233,6 +233,77 @@ def rank_one_update(A, a, x, y):
     return A
 
 
+def reestimate_basis(Sigma, mu, S, Q, GA, k, alpha_old, alpha_new):
+    """Re-estimate the k-th model basis function's alpha (Tipping & Faul, appendix).
+
+    With kappa = 1 / (Sigma_kk + 1 / (alpha_new - alpha_old)) and Sigma_k the k-th column:
+    Sigma -= kappa Sigma_k Sigma_k^T, mu -= kappa Sigma_k mu_k, and for every candidate
+    e_i = phi_i^T Phi_A Sigma_k: S_i += kappa e_i^2, Q_i += kappa e_i mu_k.
+
+    Parameters
+    ----------
+    Sigma ``(K, K)``, mu ``(K, M)``, S ``(Nc,)``, Q ``(Nc, M)``: updated in place.
+    GA : ``(Nc, K)`` Phi^T Phi_A.  k : position in the model.  alpha_old, alpha_new : floats.
+    """
+    Sk = Sigma[:, k].copy()
+    mk = mu[k].copy()
+    kappa = 1.0 / (Sigma[k, k] + 1.0 / (alpha_new - alpha_old))
+    rank_one_update(Sigma, -kappa, Sk, Sk)
+    rank_one_update(mu, -kappa, Sk, mk)
+    e = GA @ Sk
+    S += kappa * e * e
+    rank_one_update(Q, kappa, e, mk)
+
+
+def delete_basis(Sigma, mu, S, Q, GA, k):
+    """Delete the k-th model basis function (alpha -> inf; Tipping & Faul, appendix).
+
+    The re-estimation formulas with kappa = 1 / Sigma_kk, then row/column k removed.
+    S, Q are updated in place; returns the reduced ``Sigma (K-1, K-1)``, ``mu (K-1, M)``,
+    ``GA (Nc, K-1)``.
+    """
+    Sk = Sigma[:, k].copy()
+    mk = mu[k].copy()
+    skk = Sigma[k, k]
+    rank_one_update(Sigma, -1.0 / skk, Sk, Sk)
+    rank_one_update(mu, -1.0 / skk, Sk, mk)
+    e = GA @ Sk
+    S += e * e / skk
+    rank_one_update(Q, 1.0 / skk, e, mk)
+    return (np.delete(np.delete(Sigma, k, 0), k, 1), np.delete(mu, k, 0),
+            np.delete(GA, k, 1))
+
+
+def add_basis(Sigma, mu, S, Q, GA, g_j, j, alpha_j):
+    """Add candidate j with precision alpha_j (Tipping & Faul, appendix).
+
+    Sigma_jj = 1 / (alpha_j + S_j), mu_j = Sigma_jj Q_j; with v = Sigma Phi_A^T phi_j and
+    e_i = phi_i^T (I - Phi_A Sigma Phi_A^T) phi_j: Sigma grows by a bordered block,
+    mu -= v mu_j, S_i -= Sigma_jj e_i^2, Q_i -= e_i mu_j.
+
+    Parameters
+    ----------
+    g_j : ``(Nc,)`` Phi^T phi_j (column j of the Gram matrix).  S, Q updated in place.
+
+    Returns
+    -------
+    Sigma ``(K+1, K+1)``, mu ``(K+1, M)``, GA ``(Nc, K+1)`` with j last.
+    """
+    sjj = 1.0 / (alpha_j + S[j])
+    mj = sjj * Q[j]
+    v = Sigma @ GA[j]
+    e = g_j - GA @ v
+    K = len(Sigma)
+    Sn = np.empty((K + 1, K + 1))
+    Sn[:K, :K] = Sigma + sjj * np.outer(v, v)
+    Sn[:K, K] = Sn[K, :K] = -sjj * v
+    Sn[K, K] = sjj
+    mu = np.vstack([mu - np.outer(v, mj), mj])
+    S -= sjj * e * e
+    rank_one_update(Q, -1.0, e, mj)
+    return Sn, mu, np.concatenate([GA, g_j[:, None]], axis=1)
+
+
 # --------------------------------------------------------------------------- estimator
 class MVRVM:
     """Multivariate RVM regression with one relevance set shared by all outputs.
@@ -369,10 +440,9 @@ class MVRVM:
         yTy = np.sum(Y * Y, axis=0)
         Nc = len(G)
 
-        # Initial noise: 10% of each output's variance (Tipping & Faul); outputs with zero
-        # variance get a tiny noise instead of a division by zero.
+        # Initial noise: 10% of each output's variance (Tipping & Faul); a constant output
+        # (zero variance) gets a tiny reference variance instead of a division by zero.
         var = np.var(Y, axis=0)
-        # a constant output (zero variance) gets a tiny reference variance, not a 1/0
         var = np.maximum(var, 1e-12 * (var.max() if var.max() > 0 else 1.0))
         beta = 1.0 / (0.1 * var)
         # Noise floor: sigma_m >= noise_floor * std(y_m). Without it a nearly noise-free output
@@ -445,50 +515,19 @@ class MVRVM:
             actions.append((("re-estimate" if np.isfinite(a_new[j]) else "delete")
                             if np.isfinite(alpha[j]) else "add", j, float(delta[j])))
             if np.isfinite(alpha[j]) and np.isfinite(a_new[j]):      # re-estimate
-                k = act.index(j)
-                Sk = Sigma[:, k].copy()
-                mk = mu[k].copy()
-                kappa = 1.0 / (Sigma[k, k] + 1.0 / (a_new[j] - alpha[j]))
-                rank_one_update(Sigma, -kappa, Sk, Sk)
-                rank_one_update(mu, -kappa, Sk, mk)
-                e = GA @ Sk
-                S += kappa * e * e
-                rank_one_update(Q, kappa, e, mk)
+                reestimate_basis(Sigma, mu, S, Q, GA, act.index(j), alpha[j], a_new[j])
                 logdet_C += np.log1p(s[j] / a_new[j]) - np.log1p(s[j] / alpha[j])
                 alpha[j] = a_new[j]
             elif np.isfinite(alpha[j]):                              # delete
                 k = act.index(j)
-                Sk = Sigma[:, k].copy()
-                mk = mu[k].copy()
-                skk = Sigma[k, k]
-                rank_one_update(Sigma, -1.0 / skk, Sk, Sk)
-                rank_one_update(mu, -1.0 / skk, Sk, mk)
-                e = GA @ Sk
-                S += e * e / skk
-                rank_one_update(Q, 1.0 / skk, e, mk)
+                Sigma, mu, GA = delete_basis(Sigma, mu, S, Q, GA, k)
                 logdet_C -= np.log1p(s[j] / alpha[j])
-                Sigma = np.delete(np.delete(Sigma, k, 0), k, 1)
-                mu = np.delete(mu, k, 0)
-                GA = np.delete(GA, k, 1)
                 act.pop(k)
                 alpha[j] = np.inf
                 maxcos = np.max(np.abs(GA) / G_sqrt[:, None] / G_sqrt[act][None, :], axis=1)
             else:                                                    # add
-                sii = 1.0 / (a_new[j] + S[j])
-                mi = sii * Q[j]
-                v = Sigma @ GA[j]           # Sigma Phi_A^T phi_j
-                ej = G[:, j] - GA @ v       # Phi^T (I - Phi_A Sigma Phi_A^T) phi_j
-                K = len(act)
-                Sn = np.empty((K + 1, K + 1))
-                Sn[:K, :K] = Sigma + sii * np.outer(v, v)
-                Sn[:K, K] = Sn[K, :K] = -sii * v
-                Sn[K, K] = sii
-                Sigma = Sn
-                mu = np.vstack([mu - np.outer(v, mi), mi])
-                S -= sii * ej * ej
-                rank_one_update(Q, -1.0, ej, mi)
+                Sigma, mu, GA = add_basis(Sigma, mu, S, Q, GA, G[:, j], j, a_new[j])
                 logdet_C += np.log1p(s[j] / a_new[j])   # |C| grows by (1 + s/alpha)
-                GA = np.concatenate([GA, G[:, [j]]], axis=1)
                 act.append(j)
                 alpha[j] = a_new[j]
                 maxcos = np.maximum(maxcos, np.abs(G[:, j]) / (G_sqrt * G_sqrt[j]))
