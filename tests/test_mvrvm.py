@@ -163,7 +163,8 @@ def test_select_width_and_array_state():
     m2 = MVRVM.from_arrays(dict(m.to_arrays()))
     Xt = np.linspace(-10, 10, 20)[:, None]
     np.testing.assert_allclose(m2.predict(Xt), m.predict(Xt), atol=1e-12)
-    np.testing.assert_allclose(m2.predict(Xt, return_std=True)[1], m.predict(Xt, return_std=True)[1])
+    np.testing.assert_allclose(m2.predict(Xt, return_std=True)[1],
+                               m.predict(Xt, return_std=True)[1])
 
 
 def test_univariate_targets_and_bad_parameters():

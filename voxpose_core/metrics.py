@@ -145,7 +145,8 @@ def _check_angles(est, true):
     if true.ndim == 1:
         true = true[None]
     if est.shape != true.shape or est.shape[-1] != N_ANGLES or est.ndim != 2:
-        raise ValueError(f"expected est and true of shape (F, 42), got {est.shape} and {true.shape}")
+        raise ValueError("expected est and true of shape (F, 42), "
+                         f"got {est.shape} and {true.shape}")
     return est, true
 
 
@@ -236,7 +237,8 @@ def mpjpe_mm(est, true):
     est = np.asarray(est, dtype=float)
     true = np.asarray(true, dtype=float)
     if est.shape != true.shape or est.shape[-1] != 3:
-        raise ValueError(f"expected est and true of shape (F, J, 3), got {est.shape} and {true.shape}")
+        raise ValueError("expected est and true of shape (F, J, 3), "
+                         f"got {est.shape} and {true.shape}")
     return float(np.mean(np.linalg.norm(est - true, axis=-1)) * 1000.0)
 
 

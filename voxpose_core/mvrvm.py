@@ -363,13 +363,14 @@ class MVRVM:
     log_marginal_likelihood_history_ : ndarray ``(n_iter_ + 1,)``, after each step.
     log_marginal_likelihood_ : float.
     n_iter_ : int;  converged_ : bool;  fit_seconds_ : float.
+    n_refresh_ : int, full recomputations (periodic and drift-triggered).
     actions_ : list of ``(kind, candidate, predicted gain)`` per step, kind "add",
         "re-estimate" or "delete"; candidate 0 is the bias (when ``bias``), i + 1 example i.
     """
 
     def __init__(self, kernel="rbf", width=None, gamma=None, bias=True, max_iter=5000,
-                 tol=1e-2, refresh_every=200, align_tol=1e-3, noise_floor=1e-3, span_tol=1e-10, drift_tol=1e-3,
-                 verbose=False):
+                 tol=1e-2, refresh_every=200, align_tol=1e-3, noise_floor=1e-3,
+                 span_tol=1e-10, drift_tol=1e-3, verbose=False):
         self.drift_tol = drift_tol
         self.noise_floor = noise_floor
         self.span_tol = span_tol
@@ -420,7 +421,8 @@ class MVRVM:
         if Y.ndim == 1:
             Y = Y[:, None]
         if X.ndim != 2 or len(X) != len(Y) or len(X) < 2:
-            raise ValueError(f"expected X (N, d) and Y (N, M) with N >= 2, got {X.shape}, {Y.shape}")
+            raise ValueError("expected X (N, d) and Y (N, M) with N >= 2, "
+                             f"got {X.shape} and {Y.shape}")
         N, M = Y.shape
         if callable(self.kernel):
             self.width_ = float("nan")

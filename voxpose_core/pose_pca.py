@@ -141,7 +141,8 @@ def decode_angles(encoded, encoding="torso6d"):
     e = np.atleast_2d(np.asarray(encoded, dtype=float))
     enc = _check_encoding(encoding)
     if e.shape[-1] != encoded_dim(enc):
-        raise ValueError(f"expected codes with {encoded_dim(enc)} columns for {enc!r}, got {e.shape}")
+        raise ValueError(f"expected codes with {encoded_dim(enc)} columns for {enc!r}, "
+                         f"got {e.shape}")
     if enc == "raw":
         return canonical_torso(e)
     if enc == "heading":
