@@ -1,0 +1,306 @@
+"""``carver`` node: silhouettes of every camera of the rig -> ``/voxels``.
+
+The rig comes from ``rig_file`` or the latched ``/rig``; the ``/cameras/<cam>/silhouette``
+subscriptions are made once it is known. Each image is checked against the rig (encoding
+mono8, width, height, step, data length: :func:`convert.image_to_array`); a bad one is logged
+with its topic and field, counted, and skipped. Frames are paired by header stamp
+(:class:`~voxpose_core.sync.StampSynchronizer`, a timer calls ``poll``), carved by
+:class:`~voxpose_core.carve.AdaptiveCarver` and published as ``voxpose_msgs/msg/VoxelGrid``
+stamped with the capture stamp, frame ``world``.
+
+k of n: with ``min_views: k`` a frame that lacks cameras (one stopped, or sent a bad image) is
+carved from the ones it has when at least k are there, a missing camera counting as one that
+sees nothing (a voxel needs k cameras' silhouettes); with fewer it is dropped and counted. A
+camera that comes back is simply in the next frames again.
+
+Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (per-camera
+rates, counts, carve time and capture-to-publish latency; no diagnostic_msgs needed); every
+``summary_period`` and at shutdown one log line with the counts. Topics of cameras that are not
+in the rig, or that carry another type, are reported once.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import deque
+
+import numpy as np
+from rclpy.node import Node
+
+from voxpose_core import names
+from voxpose_core.carve import AdaptiveCarver
+from voxpose_core.errors import VoxposeError
+from voxpose_core.rig import capture_volume, load_rig, rig_from_yaml_text
+from voxpose_core.sync import StampSynchronizer
+
+from . import convert, qos, runtime
+
+STATUS_TOPIC = "/voxpose/status"
+IMAGE_TYPE = "sensor_msgs/msg/Image"
+
+DEFAULTS = {
+    "rig_file": "",
+    "slop_ms": 1.0,
+    "timeout_ms": 200.0,
+    "min_views": 0,
+    "outside": "carve",
+    "queue_depth": 60,
+    "reliability": "reliable",
+    "poll_ms": 20.0,
+    "status_period": 1.0,
+    "summary_period": 10.0,
+    "stale_after": 1.0,
+}
+DESCRIPTIONS = {
+    "rig_file": "a voxpose-rig/1 file; empty: the rig on the latched /rig topic",
+    "slop_ms": "largest stamp difference within one frame, ms",
+    "timeout_ms": "an incomplete frame is closed this long after its first image, ms",
+    "min_views": "k of n: carve a frame with at least this many cameras; 0: all of them",
+    "outside": "a voxel outside a camera's image: carve (rejected) or keep",
+    "queue_depth": "subscription queue depth per camera (covers the ~1 s first carve)",
+    "reliability": "subscription reliability: reliable or best_effort",
+    "poll_ms": "period of the timer that closes timed-out frames, ms",
+    "status_period": "seconds between JSON status messages on /voxpose/status",
+    "summary_period": "seconds between summary log lines (0: only at shutdown)",
+    "stale_after": "a camera silent this long (s) while others deliver is reported as stopped",
+}
+
+
+class _Window:
+    """Recent values for rates and percentiles (bounded)."""
+
+    def __init__(self, n: int = 300):
+        self.values = deque(maxlen=n)
+
+    def add(self, v: float) -> None:
+        self.values.append(float(v))
+
+    def summary(self) -> dict:
+        if not self.values:
+            return {}
+        a = np.asarray(self.values)
+        return {"median": round(float(np.median(a)), 3),
+                "p99": round(float(np.percentile(a, 99)), 3), "last": round(a[-1], 3)}
+
+
+class Carver(Node):
+    NODE_NAME = "carver"
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        p = self.params = runtime.declare(self, DEFAULTS, DESCRIPTIONS)
+        self._check(p)
+        self._qos = qos.subscription_qos(p["reliability"], p["queue_depth"])
+        self._voxels = self.create_publisher(runtime.message_class(
+            "voxpose_msgs/msg/VoxelGrid"), names.VOXELS_TOPIC, qos.stream_qos(10))
+        self._string = runtime.message_class(qos.RIG_TYPE)
+        self._status = self.create_publisher(self._string, STATUS_TOPIC, qos.stream_qos(10))
+        self.rig = self._sync = self._carver = None
+        self._subs, self._reported = {}, set()
+        self.carved = 0
+        self._carve_ms, self._latency_ms = _Window(), _Window()
+        self._started = time.monotonic()
+        if p["rig_file"]:
+            try:
+                self._setup(load_rig(p["rig_file"]), p["rig_file"])
+            except (OSError, VoxposeError) as e:
+                raise runtime.ParameterError(f"parameter 'rig_file': {e}") from None
+        else:
+            self.create_subscription(self._string, qos.RIG_TOPIC, self._on_rig,
+                                     qos.latched_qos())
+            self.get_logger().info(f"waiting for the rig on {qos.RIG_TOPIC}")
+        self.create_timer(p["poll_ms"] / 1e3, self._poll)
+        self.create_timer(p["status_period"], self._publish_status)
+        if p["summary_period"] > 0:
+            self.create_timer(p["summary_period"], self._log_summary)
+        self.create_timer(1.0, self._check_graph)
+
+    @staticmethod
+    def _check(p) -> None:
+        for k in ("timeout_ms", "poll_ms", "status_period"):
+            if not p[k] > 0:
+                raise runtime.ParameterError(f"parameter '{k}' must be > 0, got {p[k]}")
+        if p["slop_ms"] < 0 or p["min_views"] < 0 or p["queue_depth"] < 1:
+            raise runtime.ParameterError("parameters 'slop_ms' and 'min_views' must be >= 0 "
+                                         "and 'queue_depth' >= 1")
+        if p["outside"] not in ("carve", "keep"):
+            raise runtime.ParameterError(f"parameter 'outside' must be carve or keep, got "
+                                         f"{p['outside']!r}")
+        try:
+            qos.subscription_qos(p["reliability"], 1)
+        except ValueError as e:
+            raise runtime.ParameterError(f"parameter 'reliability': {e}") from None
+
+    # the rig -------------------------------------------------------------------------------
+    def _on_rig(self, msg) -> None:
+        try:
+            rig = rig_from_yaml_text(msg.data, source=qos.RIG_TOPIC)
+        except VoxposeError as e:
+            self.get_logger().error(f"{qos.RIG_TOPIC}: {e}; still waiting for a usable rig")
+            return
+        if self.rig is None:
+            self._setup(rig, qos.RIG_TOPIC)
+        elif not rig.allclose(self.rig):
+            self.get_logger().warning(f"{qos.RIG_TOPIC}: a different rig arrived; still "
+                                      f"carving with the first (restart the node to change)")
+
+    def _setup(self, rig, source: str) -> None:
+        p = self.params
+        n = len(rig)
+        k = p["min_views"] or n
+        if k > n:
+            raise runtime.ParameterError(f"parameter 'min_views' is {k} but the rig from "
+                                         f"{source} has {n} cameras")
+        self._carver = AdaptiveCarver(list(rig), capture_volume(rig), outside=p["outside"],
+                                      min_views=None if k == n else k)
+        self._sync = StampSynchronizer(rig.names, slop_ns=int(p["slop_ms"] * 1e6),
+                                       timeout_ns=int(p["timeout_ms"] * 1e6), min_cameras=k)
+        self._empty = {c.name: np.zeros((c.height, c.width), np.uint8) for c in rig}
+        self.received = {c: 0 for c in rig.names}
+        self.bad = {c: 0 for c in rig.names}
+        self._bad_logged = {}
+        self._arrivals = {c: deque(maxlen=64) for c in rig.names}
+        self._stale = set()
+        self._setup_ns = time.monotonic_ns()
+        self.rig = rig
+        for cam in rig:
+            topic = names.silhouette_topic(cam.name)
+            self._subs[topic] = self.create_subscription(
+                runtime.message_class(IMAGE_TYPE), topic,
+                lambda msg, cam=cam, topic=topic: self._on_image(cam, topic, msg), self._qos)
+        self.get_logger().info(f"carving {n} cameras ({', '.join(rig.names)}) from {source}; "
+                               f"min_views {k} of {n}")
+
+    # frames ----------------------------------------------------------------------------------
+    def _on_image(self, cam, topic: str, msg) -> None:
+        now = time.monotonic_ns()
+        try:
+            sil = convert.image_to_array(msg, topic, ("mono8",), cam.width, cam.height,
+                                         expected_by=f"the rig (camera {cam.name})")
+        except convert.ConversionError as e:
+            self._log_bad(cam.name, f"{e}; image skipped")
+            return
+        self.received[cam.name] += 1
+        self._arrivals[cam.name].append(now)
+        if cam.name in self._stale:
+            self._stale.discard(cam.name)
+            self.get_logger().info(f"camera {cam.name}: {topic} is back")
+        self._carve(self._sync.add(cam.name, convert.stamp_ns(msg.header.stamp), sil, now))
+
+    def _log_bad(self, cam: str, text: str) -> None:
+        """Count a bad image; log it unless the same text was logged for it < 1 s ago."""
+        self.bad[cam] += 1
+        now = time.monotonic()
+        last_text, last_t = self._bad_logged.get(cam, (None, -1e9))
+        if text != last_text or now - last_t > 1.0:
+            self._bad_logged[cam] = (text, now)
+            self.get_logger().error(text)
+
+    def _poll(self) -> None:
+        if self._sync is not None:
+            self._carve(self._sync.poll(time.monotonic_ns()))
+
+    def _carve(self, frames) -> None:
+        for fr in frames:
+            sils = [fr.items.get(c, self._empty[c]) for c in self.rig.names]
+            t0 = time.perf_counter()
+            try:
+                grid = self._carver.carve(sils)
+            except VoxposeError as e:  # not expected: the images were checked on arrival
+                self.get_logger().error(f"frame {fr.stamp_ns}: {e}; not carved")
+                continue
+            self._carve_ms.add((time.perf_counter() - t0) * 1e3)
+            self._voxels.publish(convert.voxel_grid_to_msg(grid, fr.stamp_ns))
+            self.carved += 1
+            latency = (time.time_ns() - fr.stamp_ns) / 1e6
+            if 0 <= latency < 60e3:  # live stamps only (a replayed bag's are long past)
+                self._latency_ms.add(latency)
+
+    # graph, status, summary -------------------------------------------------------------------
+    def _check_graph(self) -> None:
+        """Report once a silhouette topic of a camera not in the rig, or of another type."""
+        if self.rig is None:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            m = names_re_match(topic)
+            if m is None or topic in self._reported:
+                continue
+            if m not in self.rig:
+                self._reported.add(topic)
+                self.get_logger().warning(f"{topic}: camera {m!r} is not in the rig "
+                                          f"{list(self.rig.names)}; ignored")
+            elif any(t != IMAGE_TYPE for t in types):
+                self._reported.add(topic)
+                self.get_logger().error(f"{topic}: a publisher sends {', '.join(types)}; the "
+                                        f"contract says {IMAGE_TYPE}; those are not received")
+        # silent while the others deliver (a long first carve delays everyone alike)
+        newest = max((a[-1] for a in self._arrivals.values() if a), default=None)
+        for c, arr in self._arrivals.items():
+            if newest is None or c in self._stale:
+                continue
+            if newest - (arr[-1] if arr else self._setup_ns) > self.params["stale_after"] * 1e9:
+                self._stale.add(c)
+                k = self._sync.min_cameras
+                what = (f"carving with {k} of {len(self.rig)}" if k < len(self.rig)
+                        else "frames are dropped")
+                self.get_logger().warning(f"camera {c}: no silhouette for "
+                                          f"{self.params['stale_after']} s; {what}")
+
+    def stats(self) -> dict:
+        out = {"node": self.get_name(), "uptime_s": round(time.monotonic() - self._started, 1),
+               "rig": None if self.rig is None else list(self.rig.names), "carved": self.carved,
+               "carve_ms": self._carve_ms.summary(), "latency_ms": self._latency_ms.summary()}
+        if self._sync is None:
+            return out
+        s = self._sync.stats()
+        out.update(partial=s["partial"], dropped=s["dropped"], pending=s["pending"])
+        now = time.monotonic_ns()
+        cams = {}
+        for c in self.rig.names:
+            arr = self._arrivals[c]
+            span = (arr[-1] - arr[0]) / 1e9 if len(arr) > 1 else 0.0
+            fresh = bool(arr) and now - arr[-1] < self.params["stale_after"] * 1e9
+            cams[c] = {"rate_hz": round((len(arr) - 1) / span, 2) if span > 0 and fresh else 0.0,
+                       "received": self.received[c], "bad": self.bad[c],
+                       "missing": s["missing"][c], "late": s["late"][c],
+                       "repeated": s["repeated"][c], "backwards": s["backwards"][c]}
+        out["cameras"] = cams
+        return out
+
+    def _publish_status(self) -> None:
+        self._status.publish(self._string(data=json.dumps(self.stats(), sort_keys=True)))
+
+    def summary_line(self) -> str:
+        s = self.stats()
+        if self.rig is None:
+            return "no rig received: nothing carved"
+        per = lambda key: {c: v[key] for c, v in s["cameras"].items() if v[key]}  # noqa: E731
+        ms = s["carve_ms"].get("median", float("nan"))
+        return (f"summary: carved {s['carved']} frames ({s['partial']} with k of n), dropped "
+                f"{s['dropped']} incomplete, pending {s['pending']}; missing {per('missing')}, "
+                f"late {per('late')}, bad {per('bad')}; received {per('received')}; carve "
+                f"{ms} ms median")
+
+    def _log_summary(self) -> None:
+        self.get_logger().info(self.summary_line())
+
+    def close(self) -> None:
+        self._log_summary()
+
+
+def names_re_match(topic: str):
+    """The camera of a ``/cameras/<cam>/silhouette`` topic, or None."""
+    from voxpose_core.bag import SILHOUETTE_TOPIC_RE
+
+    m = SILHOUETTE_TOPIC_RE.match(topic)
+    return m.group(1) if m else None
+
+
+def main(args=None) -> int:
+    return runtime.run_node(Carver, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
