@@ -471,6 +471,15 @@ class MPPCA(_BaseMixtureEM):
         EM steps on the (sub)sample.
     n_reinit_ : int
         Components reinitialised because they collapsed.
+
+    Notes
+    -----
+    Cost at the paper's scale (350,000 descriptors, d = 200, K = 200, q = 10; measured with
+    ``bench/bench_features.py --full`` on one OpenBLAS thread of a loaded 2-core machine): one
+    EM iteration on all rows takes ~12 s in float64 and ~10 s with ``dtype=np.float32``. The
+    recipe ``MPPCA(max_samples=100_000, dtype=np.float32)`` (EM on a 100k subset, then one
+    EM step and a scoring pass on all rows) trained in 274 s for 100 iterations, reaching
+    -143.7 nats per descriptor on all rows (-146.6 with a 50k subset, in 188 s).
     """
 
     def __init__(self, n_components: int = 200, n_latent: int = 10, max_iter: int = 100,
