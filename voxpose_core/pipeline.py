@@ -1,0 +1,634 @@
+"""The estimator pipeline (Sun et al. 2006, Fig. 1) and its commands.
+
+occupancy grid --surface.py--> surface + basis voxels --shape_context.py--> 3DSC (B x 200)
+--mppca.py (eq. 5) or kmeans_features.py--> feature x (K) --mvrvm.py (eqs. 2-3)--> pose PCA
+codes (M) --pose_pca.py (eq. 1)--> 42 angles --FK of the template skeleton--> 14 joints.
+
+One :class:`PoseEstimator` serves ``voxpose train``, ``estimate``, ``evaluate`` and the live
+estimator node. Besides the pose codes, the regressor predicts where the root (hips) sits relative
+to the centroid of the voxels, in units of the subject height, so that joint positions are
+world positions.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from . import names
+from .errors import ModelError, VoxposeError
+
+MODEL_FORMAT = "voxpose-model"
+MODEL_VERSION = 1
+DEFAULT_MODEL = Path(__file__).resolve().parent / "data" / "models" / "default.npz"
+
+
+@dataclass
+class EstimatorConfig:
+    """Hyper-parameters; the paper's values are the defaults."""
+
+    features: str = "mppca"          # "mppca" (section 5) or "kmeans" (Agarwal & Triggs)
+    n_components: int = 200          # K
+    n_latent: int = 10               # q of each PPCA
+    mppca_max_iter: int = 60
+    mppca_tol: float = 1e-4
+    max_descriptors: int = 350_000   # EM sample (the paper: ~350,000 of 1,744 frames)
+    n_basis: int = 200               # basis voxels per frame
+    r_max_factor: float = 1.0 / 3.0  # R_max = h/3
+    r_min_factor: float = 2.0        # R_min = 2 l
+    n_r: int = 4
+    n_e: int = 5
+    n_a: int = 10
+    soft: bool = True
+    divisions: float = 60.0          # l = h / 60, so h = 60 l
+    pose_variance: float = 0.90      # eq. 1
+    encoding: str = "torso6d"
+    keep_torso: bool = False
+    width_factors: tuple = (0.5, 0.75, 1.0, 1.5)  # kernel widths, times the median distance
+    max_train_frames: int = 4000
+    mvrvm_tol: float = 1e-2
+    seed: int = 0
+
+    @classmethod
+    def from_dict(cls, d: dict, source="config") -> "EstimatorConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise VoxposeError(f"{source}: unknown estimator parameter(s): {', '.join(unknown)}")
+        d = dict(d)
+        if "width_factors" in d:
+            d["width_factors"] = tuple(float(w) for w in d["width_factors"])
+        cfg = cls(**d)
+        cfg.check(source)
+        return cfg
+
+    def check(self, source="config"):
+        if self.features not in ("mppca", "kmeans"):
+            raise VoxposeError(f"{source}: features must be 'mppca' or 'kmeans', got {self.features!r}")
+        for k in ("n_components", "n_latent", "n_basis", "n_r", "n_e", "n_a", "max_train_frames"):
+            if int(getattr(self, k)) < 1:
+                raise VoxposeError(f"{source}: {k} must be >= 1")
+        if not 0 < self.pose_variance <= 1:
+            raise VoxposeError(f"{source}: pose_variance must be in (0, 1]")
+
+
+# ----------------------------------------------------------------------------- per frame
+@dataclass
+class FrameObservation:
+    """What the estimator takes from one carved frame."""
+
+    descriptors: np.ndarray  # (B, n_r n_e n_a)
+    centroid: np.ndarray     # (3,) world centroid of the occupied voxels
+    height: float            # subject height h = divisions * l
+
+
+class Describer:
+    """Occupancy grid -> 3D shape contexts at the basis voxels (section 4)."""
+
+    def __init__(self, config: EstimatorConfig):
+        from .shape_context import ShapeContext3D
+
+        self.config = config
+        self.sc = ShapeContext3D(r_max_factor=config.r_max_factor,
+                                 r_min_factor=config.r_min_factor, n_r=config.n_r,
+                                 n_e=config.n_e, n_a=config.n_a, soft=config.soft)
+
+    def __call__(self, grid) -> FrameObservation:
+        from .surface import basis_voxels, surface_voxels
+
+        if grid.count == 0:
+            raise VoxposeError("empty voxel grid: nothing was carved")
+        surf = surface_voxels(grid.occupancy)
+        basis = basis_voxels(surf, n=self.config.n_basis)
+        h = self.config.divisions * grid.voxel_size
+        desc = self.sc.describe(surf, basis, grid.voxel_size, h)
+        return FrameObservation(desc, grid.occupied_points().mean(axis=0), h)
+
+
+# ----------------------------------------------------------------------------- estimator
+class PoseEstimator:
+    """Voxels -> 42 joint angles and 14 joint positions.
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+
+    Attributes (after ``fit``)
+    --------------------------
+    features_ : MPPCA or KMeansFeatures
+    pose_pca_ : PosePCA
+    regressor_ : MVRVM
+    width_ : float, the kernel width chosen by validation
+    height_ratio_ : float, true subject height over the carved height h (learned)
+    validation_ : list of dict, the width search
+    """
+
+    def __init__(self, config: EstimatorConfig | None = None):
+        self.config = config or EstimatorConfig()
+        self.config.check()
+        self._describer = None
+        self._template = None
+
+    # ---- stages
+    @property
+    def describer(self) -> Describer:
+        if self._describer is None:
+            self._describer = Describer(self.config)
+        return self._describer
+
+    def _new_features(self):
+        c = self.config
+        if c.features == "mppca":
+            from .mppca import MPPCA
+
+            return MPPCA(n_components=c.n_components, n_latent=c.n_latent,
+                         max_iter=c.mppca_max_iter, tol=c.mppca_tol,
+                         max_samples=c.max_descriptors, random_state=c.seed)
+        from .kmeans_features import KMeansFeatures
+
+        return KMeansFeatures(n_clusters=c.n_components, max_samples=c.max_descriptors,
+                              random_state=c.seed)
+
+    def feature_vectors(self, observations) -> np.ndarray:
+        """(N, K) feature vectors of many frames (eq. 5)."""
+        desc, idx = _stack(observations)
+        return self.features_.transform_sets(desc, idx, n_frames=len(observations))
+
+    # ---- training
+    def fit(self, observations, angles, root_positions, true_heights=None, groups=None,
+            log=print):
+        """Learn every stage from frames with ground truth.
+
+        Parameters
+        ----------
+        observations : list of FrameObservation, length N
+        angles : ndarray (N, 42), radians
+        root_positions : ndarray (N, 3), world position of the hips
+        true_heights : ndarray (N,), optional, the subjects' real heights (for height_ratio_)
+        groups : ndarray (N,), optional, trial of each frame: the width is validated on
+            held-out trials, never on neighbouring frames of a training trial.
+        """
+        from .mvrvm import MVRVM, median_distance
+        from .pose_pca import PosePCA
+
+        c = self.config
+        angles = np.asarray(angles, dtype=np.float64)
+        N = len(observations)
+        t0 = time.perf_counter()
+        desc, idx = _stack(observations)
+        log(f"  features: {c.features} K={c.n_components} on {len(desc)} descriptors "
+            f"of {N} frames")
+        self.features_ = self._new_features().fit(desc)
+        X = self.features_.transform_sets(desc, idx, n_frames=N)
+        t1 = time.perf_counter()
+        self.pose_pca_ = PosePCA(variance=c.pose_variance, encoding=c.encoding,
+                                 keep_torso=c.keep_torso).fit(angles)
+        Y = self._targets(angles, observations, root_positions)
+        log(f"  pose PCA: M={self.pose_pca_.n_components_} components "
+            f"({c.pose_variance:.0%} of the variance); features took {t1 - t0:.0f} s")
+
+        rng = np.random.default_rng(c.seed)
+        groups = np.asarray(groups) if groups is not None else np.arange(N) // 50
+        med = median_distance(X, seed=c.seed)
+        widths = [f * med for f in c.width_factors]
+        self.validation_ = []
+        if len(widths) > 1:
+            val = _holdout_groups(groups, rng)
+            tr = ~val
+            trs = _cap(np.flatnonzero(tr), c.max_train_frames, rng)
+            for w in widths:
+                m = MVRVM(width=w, tol=c.mvrvm_tol).fit(X[trs], Y[trs])
+                err = _angle_error(self, m.predict(X[val]), angles[val])
+                self.validation_.append({"width": float(w), "val_mean_rms_deg": err,
+                                         "n_relevance": int(m.n_relevance_)})
+                log(f"  width {w:.4g}: validation mean RMS {err:.2f} deg, "
+                    f"{m.n_relevance_} relevance vectors of {len(trs)}")
+            best = min(self.validation_, key=lambda r: r["val_mean_rms_deg"])
+            self.width_ = best["width"]
+        else:
+            self.width_ = widths[0]
+        keep = _cap(np.arange(N), c.max_train_frames, rng)
+        self.regressor_ = MVRVM(width=self.width_, tol=c.mvrvm_tol).fit(X[keep], Y[keep])
+        self.n_train_ = len(keep)
+        heights = np.array([o.height for o in observations])
+        self.height_ratio_ = (float(np.median(np.asarray(true_heights) / heights))
+                              if true_heights is not None else 1.0)
+        log(f"  MVRVM: {self.regressor_.n_relevance_} relevance vectors of {len(keep)} "
+            f"({100 * self.regressor_.n_relevance_ / len(keep):.0f} %), width {self.width_:.4g}; "
+            f"total {time.perf_counter() - t0:.0f} s")
+        return self
+
+    def _targets(self, angles, observations, root_positions):
+        codes = self.pose_pca_.transform(angles)
+        cent = np.stack([o.centroid for o in observations])
+        h = np.array([o.height for o in observations])[:, None]
+        offset = (np.asarray(root_positions) - cent) / h
+        return np.concatenate([codes, offset], axis=1)
+
+    # ---- inference
+    def _check_fitted(self):
+        if not hasattr(self, "regressor_"):
+            raise ModelError("the estimator is not trained (no model loaded)")
+
+    def predict_observations(self, observations):
+        """Angles (N, 42) and joint positions (N, 14, 3) of many frames."""
+        self._check_fitted()
+        X = self.feature_vectors(observations)
+        Y = self.regressor_.predict(X)
+        return self._decode(Y, observations)
+
+    def _decode(self, Y, observations):
+        M = self.pose_pca_.n_components_
+        angles = self.pose_pca_.inverse_transform(Y[:, :M])
+        cent = np.stack([o.centroid for o in observations])
+        h = np.array([o.height for o in observations])
+        root = cent + Y[:, M:M + 3] * h[:, None]
+        joints = self.joint_positions(angles, root, h * self.height_ratio_)
+        return angles, joints
+
+    def predict(self, grid):
+        """One grid -> angles (42,), joints (14, 3)."""
+        a, j = self.predict_observations([self.describer(grid)])
+        return a[0], j[0]
+
+    def joint_positions(self, angles, root, heights):
+        """FK of the template skeleton scaled to each frame's height: (N, 14, 3)."""
+        from .motion import from_angles
+
+        out = np.empty((len(angles), 14, 3))
+        # Frames sharing a height (the usual case: l is fixed after the first frame) go together.
+        for hv in np.unique(np.round(heights, 6)):
+            sel = np.flatnonzero(np.isclose(heights, hv, atol=1e-6))
+            m = from_angles(angles[sel], root_position=root[sel], skeleton=self.template(),
+                            height=float(hv))
+            out[sel] = m.joint_positions()
+        return out
+
+    def template(self):
+        if self._template is None:
+            from .retarget import canonical_template
+
+            self._template = canonical_template()
+        return self._template
+
+    # ---- model files
+    def save(self, path):
+        """Write a versioned ``.npz`` model (no pickles)."""
+        self._check_fitted()
+        arrays = {
+            "format": np.array(MODEL_FORMAT), "version": np.array(MODEL_VERSION),
+            "config_json": np.array(json.dumps(asdict(self.config))),
+            "width": np.array(self.width_), "height_ratio": np.array(self.height_ratio_),
+            "n_train": np.array(self.n_train_),
+            "validation_json": np.array(json.dumps(getattr(self, "validation_", []))),
+        }
+        arrays.update(_features_to_arrays(self.features_))
+        arrays.update(self.pose_pca_.to_arrays())
+        arrays.update(self.regressor_.to_arrays())
+        t = self.template()
+        arrays.update({"template_names": np.array(t.names), "template_parents": t.parents,
+                       "template_offsets": t.offsets})
+        path = Path(path)
+        tmp = path.with_name(path.name + ".partial.npz")
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path=None) -> "PoseEstimator":
+        """Read and validate a model file; any problem is a ModelError naming the file."""
+        from .mvrvm import MVRVM
+        from .pose_pca import PosePCA
+
+        path = Path(path) if path else DEFAULT_MODEL
+        if not path.is_file():
+            raise ModelError(f"{path}: no such model file")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                a = {k: z[k] for k in z.files}
+        except Exception as exc:  # zipfile, CRC, pickle refused, truncated ...
+            raise ModelError(f"{path}: not a readable model file ({type(exc).__name__}: {exc})")
+        if str(a.get("format", "")) != MODEL_FORMAT:
+            raise ModelError(f"{path}: not a {MODEL_FORMAT} file")
+        if "version" not in a or int(a["version"]) != MODEL_VERSION:
+            raise ModelError(f"{path}: model format version {a.get('version')} "
+                             f"(this voxpose reads version {MODEL_VERSION})")
+        try:
+            cfg = EstimatorConfig.from_dict(json.loads(str(a["config_json"])), source=str(path))
+            est = cls(cfg)
+            est.features_ = _features_from_arrays(cfg, a)
+            est.pose_pca_ = PosePCA.from_arrays(a)
+            est.regressor_ = MVRVM.from_arrays(a)
+            est.width_ = float(a["width"])
+            est.height_ratio_ = float(a["height_ratio"])
+            est.n_train_ = int(a["n_train"])
+            est.validation_ = json.loads(str(a["validation_json"]))
+        except ModelError:
+            raise
+        except KeyError as exc:
+            raise ModelError(f"{path}: missing array {exc}")
+        except Exception as exc:
+            raise ModelError(f"{path}: invalid model ({type(exc).__name__}: {exc})")
+        M = est.pose_pca_.n_components_
+        W = est.regressor_.weights_
+        if W.shape[0] != M + 3:
+            raise ModelError(f"{path}: regressor has {W.shape[0]} outputs, expected {M + 3}")
+        d = est.regressor_.relevance_X_.shape[1] if est.regressor_.n_relevance_ else cfg.n_components
+        if d != cfg.n_components:
+            raise ModelError(f"{path}: regressor inputs ({d}) disagree with K={cfg.n_components}")
+        if list(a["template_names"]) != list(est.template().names):
+            raise ModelError(f"{path}: skeleton template is not the canonical CMU skeleton")
+        est.source_ = str(path)
+        return est
+
+
+def _stack(observations):
+    desc = np.concatenate([o.descriptors for o in observations])
+    idx = np.repeat(np.arange(len(observations)), [len(o.descriptors) for o in observations])
+    return desc, idx
+
+
+def _cap(indices, n, rng):
+    """At most n of the indices, evenly spaced (keeps every trial represented)."""
+    if len(indices) <= n:
+        return indices
+    return indices[np.linspace(0, len(indices) - 1, n).round().astype(int)]
+
+
+def _holdout_groups(groups, rng, fraction=0.2):
+    """A mask holding out about ``fraction`` of the frames, whole groups at a time."""
+    uniq = np.unique(groups)
+    rng.shuffle(uniq)
+    counts = {g: int(np.sum(groups == g)) for g in uniq}
+    target, held, chosen = fraction * len(groups), 0, []
+    for g in uniq:
+        if held >= target:
+            break
+        chosen.append(g)
+        held += counts[g]
+    return np.isin(groups, chosen)
+
+
+def _angle_error(est, Y, angles):
+    from .metrics import mean_rms_deg
+
+    M = est.pose_pca_.n_components_
+    return float(mean_rms_deg(est.pose_pca_.inverse_transform(Y[:, :M]), angles))
+
+
+def _features_to_arrays(f) -> dict:
+    from .mppca import MPPCA
+
+    if isinstance(f, MPPCA):
+        return {"mppca_weights": f.weights_, "mppca_means": f.means_,
+                "mppca_loadings": f.loadings_, "mppca_noise_variance": f.noise_variance_,
+                "mppca_shift": getattr(f, "_shift", np.zeros(f.means_.shape[1]))}
+    return {"kmeans_centres": f.cluster_centers_, "kmeans_sigma": np.array(f.sigma_)}
+
+
+def _features_from_arrays(cfg, a):
+    if cfg.features == "mppca":
+        from .mppca import MPPCA
+
+        f = MPPCA(n_components=cfg.n_components, n_latent=cfg.n_latent)
+        params = tuple(np.asarray(a[k], dtype=np.float64) for k in (
+            "mppca_weights", "mppca_means", "mppca_loadings", "mppca_noise_variance"))
+        K = cfg.n_components
+        if params[0].shape != (K,) or params[1].shape[0] != K or params[2].shape[0] != K:
+            raise ModelError(f"MPPCA arrays disagree with K={K}")
+        if not all(np.all(np.isfinite(p)) for p in params):
+            raise ModelError("MPPCA arrays hold NaN or infinite values")
+        # The shift only centres the arithmetic (it cancels in every density): the mixture mean
+        # serves when a file does not carry the one EM used.
+        f._shift = (np.asarray(a["mppca_shift"], dtype=np.float64) if "mppca_shift" in a
+                    else params[0] @ params[1])
+        f._set_parameters(params)
+        return f
+    from .kmeans_features import KMeansFeatures
+
+    f = KMeansFeatures(n_clusters=cfg.n_components)
+    f.cluster_centers_ = np.asarray(a["kmeans_centres"], dtype=np.float64)
+    f.sigma_ = float(a["kmeans_sigma"])
+    if f.cluster_centers_.shape[0] != cfg.n_components:
+        raise ModelError(f"k-means centres disagree with K={cfg.n_components}")
+    return f
+
+
+# ----------------------------------------------------------------------------- bags
+@dataclass
+class BagObservations:
+    path: str
+    stamps: np.ndarray
+    observations: list
+    gt_angles: np.ndarray | None
+    gt_joints: np.ndarray | None
+    carve_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    describe_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def observe_bag(path, config: EstimatorConfig, min_views=None) -> BagObservations:
+    """Carve (or read ``/voxels`` of) every frame of a bag and describe it."""
+    from .bag import BagReader
+    from .carve import AdaptiveCarver
+    from .rig import capture_volume
+
+    describer = Describer(config)
+    reader = BagReader(str(path), require_rig=False)
+    topics = reader.topics()
+    stamps, obs, angles, joints, tc, td = [], [], [], [], [], []
+    if any(t.endswith("/silhouette") for t in topics):
+        rig = reader.rig()
+        carver = AdaptiveCarver(list(rig), capture_volume(rig), divisions=config.divisions,
+                                min_views=min_views)
+        for fr in reader.frames():
+            missing = [c.name for c in rig if c.name not in fr.silhouettes]
+            if missing:
+                continue  # an incomplete frame (k-of-n is the live carver's business)
+            t0 = time.perf_counter()
+            grid = carver.carve([fr.silhouettes[c.name] for c in rig])
+            t1 = time.perf_counter()
+            if grid.count == 0:
+                continue
+            obs.append(describer(grid))
+            t2 = time.perf_counter()
+            tc.append(1e3 * (t1 - t0))
+            td.append(1e3 * (t2 - t1))
+            stamps.append(fr.stamp_ns)
+            angles.append(fr.gt_angles)
+            joints.append(fr.gt_joints)
+    elif names.VOXELS_TOPIC in topics:
+        gt = {}
+        if names.GT_JOINT_STATES_TOPIC in topics:
+            s, a = reader.joint_states(names.GT_JOINT_STATES_TOPIC)
+            gt = dict(zip(s.tolist(), a))
+        for stamp, grid in reader.voxel_grids(names.VOXELS_TOPIC):
+            t1 = time.perf_counter()
+            obs.append(describer(grid))
+            td.append(1e3 * (time.perf_counter() - t1))
+            stamps.append(stamp)
+            angles.append(gt.get(stamp))
+            joints.append(None)
+    else:
+        raise VoxposeError(f"{path}: neither silhouettes nor /voxels to estimate from")
+    has_a = bool(angles) and all(a is not None for a in angles)
+    has_j = bool(joints) and all(j is not None for j in joints)
+    return BagObservations(str(path), np.asarray(stamps, dtype=np.int64), obs,
+                           np.stack(angles) if has_a else None,
+                           np.stack(joints) if has_j else None,
+                           np.asarray(tc), np.asarray(td))
+
+
+def _observe_job(args):
+    path, cfg_dict = args
+    return observe_bag(path, EstimatorConfig.from_dict(cfg_dict))
+
+
+def observe_bags(paths, config, workers=None):
+    workers = workers or min(2, len(paths))
+    if workers <= 1 or len(paths) == 1:
+        return [observe_bag(p, config) for p in paths]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(_observe_job, [(str(p), asdict(config)) for p in paths]))
+
+
+def _true_height(joints: np.ndarray) -> np.ndarray:
+    """A subject's height from ground-truth joints, by the template's proportions.
+
+    The template's 14-joint bone lengths at height 1 are compared with the measured ones
+    (least squares on the lengths), frame by frame.
+    """
+    from .viz import SKELETON_EDGES
+
+    t = _template_joints_unit()
+    a, b = np.array(SKELETON_EDGES).T
+    Lt = np.linalg.norm(t[a] - t[b], axis=-1)
+    Lg = np.linalg.norm(joints[:, a] - joints[:, b], axis=-1)
+    return (Lg @ Lt) / (Lt @ Lt)
+
+
+_UNIT = None
+
+
+def _template_joints_unit():
+    global _UNIT
+    if _UNIT is None:
+        from .motion import from_angles
+
+        _UNIT = from_angles(np.zeros((1, 42)), height=1.0).joint_positions()[0]
+    return _UNIT
+
+
+# ----------------------------------------------------------------------------- commands
+def train_from_bags(paths, config: EstimatorConfig, log=print) -> PoseEstimator:
+    t0 = time.perf_counter()
+    bags = observe_bags(paths, config)
+    obs, angles, roots, heights, groups = [], [], [], [], []
+    for g, b in enumerate(bags):
+        if b.gt_angles is None or b.gt_joints is None:
+            raise VoxposeError(f"{b.path}: no ground truth (/ground_truth/joint_states and "
+                               "/ground_truth/joints) to train on")
+        obs += b.observations
+        angles.append(b.gt_angles)
+        roots.append(b.gt_joints[:, 0])
+        heights.append(_true_height(b.gt_joints))
+        groups.append(np.full(len(b.observations), g))
+    log(f"voxpose train: {len(obs)} frames from {len(bags)} bags carved and described in "
+        f"{time.perf_counter() - t0:.0f} s")
+    if not obs:
+        raise VoxposeError("no frames to train on")
+    est = PoseEstimator(config).fit(obs, np.concatenate(angles), np.concatenate(roots),
+                                    np.concatenate(heights), np.concatenate(groups), log=log)
+    est.train_seconds_ = time.perf_counter() - t0
+    return est
+
+
+def load_config_file(path) -> EstimatorConfig:
+    import yaml
+
+    if path is None:
+        return EstimatorConfig()
+    try:
+        d = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise VoxposeError(f"{path}: cannot read estimator config: {exc}")
+    if not isinstance(d, dict):
+        raise VoxposeError(f"{path}: estimator config must be a mapping")
+    return EstimatorConfig.from_dict(d, source=str(path))
+
+
+def run_train(args) -> int:
+    cfg = load_config_file(args.config)
+    est = train_from_bags(args.bag, cfg)
+    out = est.save(args.out)
+    print(f"voxpose train: wrote {out} ({out.stat().st_size / 1e6:.1f} MB) in "
+          f"{est.train_seconds_:.0f} s")
+    return 0
+
+
+def estimate_bag(est: PoseEstimator, path):
+    """Run the estimator over a bag: (BagObservations, angles (F,42), joints (F,14,3), seconds)."""
+    t0 = time.perf_counter()
+    b = observe_bag(path, est.config)
+    if not b.observations:
+        raise VoxposeError(f"{path}: no frames could be carved")
+    t1 = time.perf_counter()
+    angles, joints = est.predict_observations(b.observations)
+    t2 = time.perf_counter()
+    return b, angles, joints, {"observe_s": t1 - t0, "regress_s": t2 - t1}
+
+
+def run_estimate(args) -> int:
+    from .bag import BagWriter
+
+    est = PoseEstimator.load(args.model)
+    b, angles, joints, t = estimate_bag(est, args.bag)
+    out = Path(args.out)
+    tmp = out.with_name(out.name + ".partial")
+    with BagWriter(str(tmp)) as w:
+        for s, a, j in zip(b.stamps, angles, joints):
+            w.write_joint_state(names.JOINT_STATES_TOPIC, int(s), names.ANGLE_NAMES, a)
+            w.write_pose_array(names.JOINTS_TOPIC, int(s), j, frame_id=names.WORLD_FRAME)
+    tmp.replace(out)
+    n = len(b.stamps)
+    print(f"voxpose estimate: {n} frames of {args.bag} -> {out} "
+          f"({n / (t['observe_s'] + t['regress_s']):.0f} frames/s)")
+    return 0
+
+
+def evaluate(est: PoseEstimator, path) -> dict:
+    from .metrics import angle_metrics, mpjpe_mm
+
+    b, angles, joints, t = estimate_bag(est, path)
+    if b.gt_angles is None:
+        raise VoxposeError(f"{path}: no /ground_truth/joint_states to evaluate against")
+    m = angle_metrics(angles, b.gt_angles)
+    out = {"frames": int(len(angles))}
+    out.update(m)
+    out["mpjpe_mm"] = float(mpjpe_mm(joints, b.gt_joints)) if b.gt_joints is not None else None
+    per_frame = 1e3 * (t["observe_s"] + t["regress_s"]) / len(angles)
+    out["fps"] = float(1e3 / per_frame)
+    out["ms_per_frame"] = {"carve": float(np.median(b.carve_ms)) if len(b.carve_ms) else None,
+                           "describe": float(np.median(b.describe_ms)),
+                           "features_and_regression": 1e3 * t["regress_s"] / len(angles)}
+    return out
+
+
+def run_evaluate(args) -> int:
+    est = PoseEstimator.load(args.model)
+    r = evaluate(est, args.bag)
+    if args.json:
+        keys = ("frames", "mean_rms_deg", "per_joint_rms_deg", "heading_rms_deg",
+                "torso_rotation_rms_deg", "mpjpe_mm", "fps")
+        print(json.dumps({k: r[k] for k in keys}))
+    else:
+        print(f"voxpose evaluate: {args.bag}: {r['frames']} frames, mean RMS "
+              f"{r['mean_rms_deg']:.2f} deg, heading {r['heading_rms_deg']:.2f} deg, torso "
+              f"rotation {r['torso_rotation_rms_deg']:.2f} deg, MPJPE {r['mpjpe_mm']:.0f} mm, "
+              f"{r['fps']:.0f} frames/s")
+    return 0
