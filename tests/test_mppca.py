@@ -216,3 +216,30 @@ def test_blocked_passes_match_a_single_block(monkeypatch):
 def test_unfitted_model_says_so():
     with pytest.raises(RuntimeError, match="not fitted"):
         MPPCA().transform_set(np.zeros((3, 200)))
+
+
+def test_end_to_end_from_shape_contexts():
+    """3DSC descriptors of two different shapes -> MPPCA -> eq. 5 features that tell them apart."""
+    from voxpose_core.shape_context import ShapeContext3D
+
+    sc = ShapeContext3D()
+    rng = np.random.default_rng(13)
+    descs, frames, kinds = [], [], []
+    for f in range(12):
+        kind = f % 2
+        scale = [8, 3, 15] if kind == 0 else [3, 8, 15]  # elongated along x or along y
+        pts = np.unique(np.round(rng.normal(size=(600, 3)) * scale).astype(int), axis=0)
+        d = sc.describe(pts, pts[::6], 1.75 / 60, 1.75)
+        descs.append(d)
+        frames.append(np.full(len(d), f))
+        kinds.append(kind)
+    X, frame_index, kinds = np.concatenate(descs), np.concatenate(frames), np.array(kinds)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        m = MPPCA(n_components=4, n_latent=3, max_iter=30, random_state=0).fit(X)
+    F = m.transform_sets(X, frame_index)
+    assert F.shape == (12, 4) and np.allclose(F.sum(1), 1.0)
+    # frames of one kind are closer to each other than to frames of the other kind
+    dist = np.abs(F[:, None] - F[None]).sum(-1)
+    same = kinds[:, None] == kinds[None]
+    assert dist[same].max() < dist[~same].min()
