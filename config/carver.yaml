@@ -14,4 +14,4 @@ carver:
     poll_ms: 20.0           # timer closing timed-out frames
     status_period: 1.0      # seconds between /voxpose/status messages
     summary_period: 10.0    # seconds between summary log lines (0: only at shutdown)
-    stale_after: 1.0        # a camera silent this long while others deliver: reported
+    stale_frames: 5         # a camera missing from this many frames in a row: reported

@@ -51,7 +51,7 @@ DEFAULTS = {
     "poll_ms": 20.0,
     "status_period": 1.0,
     "summary_period": 10.0,
-    "stale_after": 1.0,
+    "stale_frames": 5,
 }
 DESCRIPTIONS = {
     "rig_file": "a voxpose-rig/1 file; empty: the rig on the latched /rig topic",
@@ -64,7 +64,7 @@ DESCRIPTIONS = {
     "poll_ms": "period of the timer that closes timed-out frames, ms",
     "status_period": "seconds between JSON status messages on /voxpose/status",
     "summary_period": "seconds between summary log lines (0: only at shutdown)",
-    "stale_after": "a camera silent this long (s) while others deliver is reported as stopped",
+    "stale_frames": "a camera missing from this many frames in a row is reported as stopped",
 }
 
 
@@ -163,7 +163,9 @@ class Carver(Node):
         self._bad_logged = {}
         self._arrivals = {c: deque(maxlen=64) for c in rig.names}
         self._stale = set()
-        self._setup_ns = time.monotonic_ns()
+        self._missing_seen = {c: 0 for c in rig.names}
+        self._run = {c: 0 for c in rig.names}
+        self._busy_ns = 0
         self.rig = rig
         for cam in rig:
             topic = names.silhouette_topic(cam.name)
@@ -182,12 +184,10 @@ class Carver(Node):
         except convert.ConversionError as e:
             self._log_bad(cam.name, f"{e}; image skipped")
             return
+        stamp = convert.stamp_ns(msg.header.stamp)
         self.received[cam.name] += 1
         self._arrivals[cam.name].append(now)
-        if cam.name in self._stale:
-            self._stale.discard(cam.name)
-            self.get_logger().info(f"camera {cam.name}: {topic} is back")
-        self._carve(self._sync.add(cam.name, convert.stamp_ns(msg.header.stamp), sil, now))
+        self._carve(self._sync.add(cam.name, stamp, sil, self._sync_now()))
 
     def _log_bad(self, cam: str, text: str) -> None:
         """Count a bad image; log it unless the same text was logged for it < 1 s ago."""
@@ -198,11 +198,18 @@ class Carver(Node):
             self._bad_logged[cam] = (text, now)
             self.get_logger().error(text)
 
+    def _sync_now(self) -> int:
+        """The synchronizer's clock: monotonic time minus the time spent carving, so that
+        frames queued behind a long carve (the first one builds the LUTs, ~1 s) do not time
+        out for our own delay: ``timeout_ms`` is time spent waiting for a camera."""
+        return time.monotonic_ns() - self._busy_ns
+
     def _poll(self) -> None:
         if self._sync is not None:
-            self._carve(self._sync.poll(time.monotonic_ns()))
+            self._carve(self._sync.poll(self._sync_now()))
 
     def _carve(self, frames) -> None:
+        self._track(frames)
         for fr in frames:
             sils = [fr.items.get(c, self._empty[c]) for c in self.rig.names]
             t0 = time.perf_counter()
@@ -211,7 +218,9 @@ class Carver(Node):
             except VoxposeError as e:  # not expected: the images were checked on arrival
                 self.get_logger().error(f"frame {fr.stamp_ns}: {e}; not carved")
                 continue
-            self._carve_ms.add((time.perf_counter() - t0) * 1e3)
+            took = time.perf_counter() - t0
+            self._busy_ns += int(took * 1e9)
+            self._carve_ms.add(took * 1e3)
             self._voxels.publish(convert.voxel_grid_to_msg(grid, fr.stamp_ns))
             self.carved += 1
             latency = (time.time_ns() - fr.stamp_ns) / 1e6
@@ -235,18 +244,27 @@ class Carver(Node):
                 self._reported.add(topic)
                 self.get_logger().error(f"{topic}: a publisher sends {', '.join(types)}; the "
                                         f"contract says {IMAGE_TYPE}; those are not received")
-        # silent while the others deliver (a long first carve delays everyone alike)
-        newest = max((a[-1] for a in self._arrivals.values() if a), default=None)
-        for c, arr in self._arrivals.items():
-            if newest is None or c in self._stale:
-                continue
-            if newest - (arr[-1] if arr else self._setup_ns) > self.params["stale_after"] * 1e9:
+
+    def _track(self, frames) -> None:
+        """Report a camera missing from ``stale_frames`` closed frames in a row, and its
+        return. Counted on closed frames (stamp order), not arrival times: behind a long carve
+        the cameras' backlogs drain at different paces."""
+        for c in self.rig.names:
+            gone = self._sync.missing_[c] - self._missing_seen[c]
+            self._missing_seen[c] = self._sync.missing_[c]
+            if any(c in fr.items for fr in frames):
+                self._run[c] = 0
+                if c in self._stale:
+                    self._stale.discard(c)
+                    self.get_logger().info(f"camera {c}: back in the frames")
+            self._run[c] += gone
+            if c not in self._stale and self._run[c] >= self.params["stale_frames"]:
                 self._stale.add(c)
                 k = self._sync.min_cameras
                 what = (f"carving with {k} of {len(self.rig)}" if k < len(self.rig)
                         else "frames are dropped")
-                self.get_logger().warning(f"camera {c}: no silhouette for "
-                                          f"{self.params['stale_after']} s; {what}")
+                self.get_logger().warning(f"camera {c}: missing from {self._run[c]} frames in "
+                                          f"a row; {what}")
 
     def stats(self) -> dict:
         out = {"node": self.get_name(), "uptime_s": round(time.monotonic() - self._started, 1),
@@ -261,7 +279,7 @@ class Carver(Node):
         for c in self.rig.names:
             arr = self._arrivals[c]
             span = (arr[-1] - arr[0]) / 1e9 if len(arr) > 1 else 0.0
-            fresh = bool(arr) and now - arr[-1] < self.params["stale_after"] * 1e9
+            fresh = bool(arr) and now - arr[-1] < 2e9
             cams[c] = {"rate_hz": round((len(arr) - 1) / span, 2) if span > 0 and fresh else 0.0,
                        "received": self.received[c], "bad": self.bad[c],
                        "missing": s["missing"][c], "late": s["late"][c],
