@@ -119,8 +119,8 @@ class OffsetTable:
             indptr = np.cumsum(counts)
             hit = sp.csr_matrix((self.matrix.data, self.matrix.indices, indptr),
                                 shape=(int(np.prod(sides)), self.matrix.shape[1]))
-            if len(self._embedded) >= 8:  # a handful of grid extents per session; bound memory
-                self._embedded.clear()
+            if len(self._embedded) >= 16:  # a handful of extents per sequence; bound memory
+                self._embedded.pop(next(iter(self._embedded)))  # the oldest
             self._embedded[half] = hit
         return hit
 
@@ -262,8 +262,9 @@ def incidence_matrix(surface_idx: np.ndarray, basis_idx: np.ndarray, table: Offs
     b = np.asarray(basis_idx, dtype=np.int64).reshape(-1, 3)
     both = np.concatenate([s, b]) if len(s) and len(b) else np.zeros((1, 3), np.int64)
     extent = both.max(axis=0) - both.min(axis=0)
-    # Rounded up to a multiple of 8 so that frames of one sequence share a cached embedding.
-    half = tuple(int(max(table.reach, -(-e // 8) * 8)) for e in extent)
+    # Rounded up to a multiple of 16 so that the frames of a sequence share a few cached
+    # embeddings (building one costs a pass over all its rows).
+    half = tuple(int(max(table.reach, -(-e // 16) * 16)) for e in extent)
     lookup = table.embedded(half)
     sides = np.array(half) * 2 + 1
     lo = both.min(axis=0)
