@@ -152,17 +152,25 @@ def bench_mppca(X, frames, full):
           f"({len(f0)} descriptors)")
 
 
-def bench_fit(X, max_samples):
-    """The recommended training recipe, end to end: EM on a subset, float32 projections,
-    then one EM step and a scoring pass on all rows."""
+def bench_fit(X, max_samples, every):
+    """A training recipe end to end: EM on a subset (or all rows), float32 projections, full
+    E-steps every ``every`` iterations and sparse ones between, then (when subsampled) one EM
+    step and a scoring pass on all rows."""
     t, c = time.perf_counter(), time.process_time()
+    sub = max_samples if max_samples < len(X) else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        m = MPPCA(n_components=200, n_latent=10, max_samples=max_samples, dtype=np.float32,
-                  random_state=0).fit(X)
+        m = MPPCA(n_components=200, n_latent=10, max_samples=sub, dtype=np.float32,
+                  full_e_step_every=every, random_state=0).fit(X)
     h = m.log_likelihood_history_
-    print(f"mppca fit K=200 q=10 float32, EM on {min(max_samples, len(X))} of {len(X)} rows + "
-          f"{m.final_full_steps} full step: {time.perf_counter() - t:.0f} s wall, "
+    if sub is None:
+        print(f"mppca fit K=200 q=10 float32, full E-step every {every}, EM on all {len(X)} rows: "
+              f"{time.perf_counter() - t:.0f} s wall, {time.process_time() - c:.0f} s CPU, "
+              f"{m.n_iter_} iterations, converged={m.converged_}, log-likelihood "
+              f"{h[0]:.2f} -> {m.lower_bound_:.2f} nats/descriptor")
+        return
+    print(f"mppca fit K=200 q=10 float32, full E-step every {every}, EM on {sub} of {len(X)} "
+          f"rows + {m.final_full_steps} full step: {time.perf_counter() - t:.0f} s wall, "
           f"{time.process_time() - c:.0f} s CPU, {m.n_iter_} iterations, converged={m.converged_}, "
           f"log-likelihood on the subset {h[0]:.2f} -> {h[m.n_iter_]:.2f} (smallest EM step "
           f"{np.diff(h[:m.n_iter_ + 1]).min():+.2e}), on all rows {h[m.n_iter_ + 1]:.2f} before and "
@@ -207,6 +215,7 @@ def main():
     ap.add_argument("--q-sweep", action="store_true", help="held-out likelihood against q")
     ap.add_argument("--fit", action="store_true", help="time the recommended MPPCA training end to end")
     ap.add_argument("--fit-samples", type=int, default=100_000, help="EM subset of --fit")
+    ap.add_argument("--fit-every", type=int, default=1, help="full_e_step_every of --fit")
     ap.add_argument("--skip", default="", help="comma list of sections to skip: sc,mppca,kmeans")
     a = ap.parse_args()
     import os
@@ -225,7 +234,7 @@ def main():
         if "mppca" not in skip:
             bench_mppca(X, frames, a.full)
         if a.fit:
-            bench_fit(X, a.fit_samples)
+            bench_fit(X, a.fit_samples, a.fit_every)
         if "kmeans" not in skip:
             bench_kmeans(X[:50_000], frames[:50_000])
     if a.q_sweep:

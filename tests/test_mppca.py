@@ -243,3 +243,30 @@ def test_end_to_end_from_shape_contexts():
     dist = np.abs(F[:, None] - F[None]).sum(-1)
     same = kinds[:, None] == kinds[None]
     assert dist[same].max() < dist[~same].min()
+
+
+def test_sparse_e_steps_keep_full_pass_likelihood_monotone():
+    X, _, _ = _mixture(seed=14, K=4, d=12, q=2, n=3000, sep=3.0)  # overlapping: real sharing
+    every = 3
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        exact = MPPCA(n_components=4, n_latent=2, init="random", max_iter=30, tol=0.0,
+                      random_state=0).fit(X)
+        sparse = MPPCA(n_components=4, n_latent=2, init="random", max_iter=30, tol=0.0,
+                       full_e_step_every=every, random_state=0).fit(X)
+    h = sparse.log_likelihood_history_
+    full = h[:-1][::every]  # passes 0, 3, 6, ... were full E-steps
+    assert sparse.n_reinit_ == 0 and len(full) == 10
+    assert np.all(np.diff(full) >= -1e-8 * np.abs(full[1:]))
+    assert full[-1] - full[0] > 0.01  # not vacuous
+    # sparse passes record a bound that also rises, pass after pass (the responsibilities
+    # dropped below 1e-8 when a sparse phase starts cost at most ~1e-8 nats)
+    assert np.all(np.diff(h) >= -1e-7)
+    # the dropped responsibilities are below 1e-8, so the sparse passes follow exact EM closely:
+    # a check of the sparse E-step and of its M-step statistics
+    assert hasattr(sparse, "_active") and not hasattr(exact, "_active")
+    assert np.allclose(h, exact.log_likelihood_history_, rtol=0, atol=1e-6)
+    assert np.allclose(sparse.means_, exact.means_, atol=1e-5)
+    # and the sparse variant ends where exact EM ends
+    assert sparse.lower_bound_ == pytest.approx(exact.lower_bound_, abs=2e-3)
+    assert sparse.lower_bound_ == pytest.approx(sparse.score(X), rel=1e-12)

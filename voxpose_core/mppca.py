@@ -67,6 +67,9 @@ _R_EPS = 1e-12
 _INIT_ROWS_PER_COMPONENT = 50
 # Worst-explained samples remembered per pass as reinitialisation targets.
 _N_WORST = 16
+# Components whose responsibility for a row reaches this at a full E-step stay "active" for
+# that row in the sparse E-steps that follow (Neal and Hinton 1998); the others are frozen at 0.
+_ACTIVE_EPS = 1e-8
 
 
 class ConvergenceWarning(UserWarning):
@@ -369,15 +372,22 @@ class _BaseMixtureEM:
             self.n_reinit_ = 0
             self._initialize(X_em, rng)
             history, converged, n_iter, prev = [], False, 0, None
+            every, since_full = max(int(getattr(self, "full_e_step_every", 1)), 1), 0
             for n_iter in range(1, int(self.max_iter) + 1):
-                ll, stats = self._e_pass(X_em, stats=True)
+                full = since_full % every == 0
+                ll, stats = self._e_pass(X_em, stats=True, sparse=not full, record_active=every > 1)
                 history.append(ll)
-                if prev is not None and abs(ll - prev) <= self.tol * max(abs(ll), 1e-12):
-                    converged = True
-                    n_iter -= 1  # no M-step in this pass
-                    break
-                reinit = self._m_step(stats, rng)
-                prev = None if reinit else ll  # never declare convergence across a restart
+                since_full += 1
+                if full:
+                    # convergence is judged between full E-steps only (sparse ones give a bound)
+                    if prev is not None and abs(ll - prev) <= self.tol * every * max(abs(ll), 1e-12):
+                        converged = True
+                        n_iter -= 1  # no M-step in this pass
+                        break
+                    prev = ll
+                if self._m_step(stats, rng):
+                    prev = None  # never declare convergence across a restart
+                    since_full = 0  # and give the moved component rows at once
             if not converged:
                 # the last M-step was not scored yet
                 history.append(self._e_pass(X_em, stats=False)[0])
@@ -450,6 +460,14 @@ class MPPCA(_BaseMixtureEM):
         log-densities, so the log-likelihood is then monotone only to about that precision;
         recommended for training on hundreds of thousands of descriptors. Every accumulation,
         the distances ``|t - mu|^2`` and all q x q algebra stay float64.
+    full_e_step_every : int
+        1 (default): exact EM, a full E-step at every iteration. m > 1: a full E-step every m
+        iterations and sparse E-steps in between (Neal and Hinton 1998), which re-evaluate for
+        every row only the components that had a responsibility of at least 1e-8 at the last
+        full E-step: in 200 dimensions that is one to a few of the K, so a sparse iteration
+        costs a fraction of a full one. The log-likelihood at full E-steps still never
+        decreases; sparse passes record a lower bound of it, and convergence is tested between
+        full E-steps with tolerance ``m * tol``.
     random_state : int, numpy.random.Generator or None
 
     Attributes
@@ -485,7 +503,7 @@ class MPPCA(_BaseMixtureEM):
     def __init__(self, n_components: int = 200, n_latent: int = 10, max_iter: int = 100,
                  tol: float = 1e-5, reg: float = 1e-6, init: str = "kmeans", kmeans_iter: int = 30,
                  max_samples: int | None = None, final_full_steps: int = 1, n_init: int = 1,
-                 dtype=np.float64, random_state=None):
+                 dtype=np.float64, full_e_step_every: int = 1, random_state=None):
         self.n_components = n_components
         self.n_latent = n_latent
         self.max_iter = max_iter
@@ -497,6 +515,7 @@ class MPPCA(_BaseMixtureEM):
         self.final_full_steps = final_full_steps
         self.n_init = n_init
         self.dtype = dtype
+        self.full_e_step_every = full_e_step_every
         self.random_state = random_state
 
     # -- checks -------------------------------------------------------------------------------
@@ -527,6 +546,7 @@ class MPPCA(_BaseMixtureEM):
         positive_int("max_iter", self.max_iter)
         positive_int("n_init", self.n_init)
         positive_int("final_full_steps", self.final_full_steps, 0)
+        positive_int("full_e_step_every", self.full_e_step_every)
         if self.n_latent >= d:
             raise ValueError(f"n_latent must be smaller than the {d} features, got {self.n_latent}")
         n_em = n if self.max_samples is None else min(n, int(self.max_samples))
@@ -592,9 +612,17 @@ class MPPCA(_BaseMixtureEM):
         rows = max(64, _BLOCK_ELEMENTS // max(K * (q + 2) + d, 1))
         return range(0, n, rows), rows
 
-    def _e_pass(self, X, stats=False):
-        """One pass: mean log-likelihood of the current parameters and M-step statistics."""
+    def _e_pass(self, X, stats=False, sparse=False, record_active=False):
+        """One pass: mean log-likelihood of the current parameters and M-step statistics.
+
+        ``sparse``: a sparse E-step over the active components of every row (recorded by the
+        last full pass with ``record_active``); the likelihood returned is then the lower bound
+        ``mean_n log sum_{k active} pi_k p(t_n | k)``.
+        """
+        if sparse:
+            return self._e_pass_sparse(X)
         n, d = X.shape
+        active_rows, active_comps = [], []
         K, q = len(self.weights_), self.loadings_.shape[2]
         acc = dict(n=n, nk=np.zeros(K), sx=np.zeros((K, d)), sxx=np.zeros(K), sxv=np.zeros((K, d, q)))
         worst_ll, worst_x, worst_k = np.full(0, np.inf), np.zeros((0, d)), np.zeros(0, int)
@@ -609,6 +637,10 @@ class MPPCA(_BaseMixtureEM):
             total += log_norm.sum()
             if not stats:
                 continue
+            if record_active:
+                r_idx, c_idx = np.nonzero(R >= _ACTIVE_EPS)  # row-major: sorted by row
+                active_rows.append(r_idx + a)
+                active_comps.append(c_idx)
             R[R < _R_EPS] = 0.0
             Rs = sp.csr_matrix(R)  # a handful of components per row
             acc["nk"] += np.asarray(Rs.sum(axis=0)).ravel()
@@ -623,10 +655,59 @@ class MPPCA(_BaseMixtureEM):
             worst_k = np.concatenate([worst_k, np.argmax(R[idx], axis=1)])
             keep = np.argsort(worst_ll)[:_N_WORST]
             worst_ll, worst_x, worst_k = worst_ll[keep], worst_x[keep], worst_k[keep]
+        if record_active and stats:
+            rows = np.concatenate(active_rows)
+            self._active = (rows, np.concatenate(active_comps),
+                            np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n))]))
         if stats:
             acc["worst_x"], acc["worst_k"] = worst_x, worst_k
             return total / n, acc
         return total / n, None
+
+    def _e_pass_sparse(self, X):
+        """Sparse E-step (Neal and Hinton 1998) and M-step statistics over the active pairs.
+
+        Every row's responsibilities are renormalised among its active components only; the
+        others stay at zero. Such a partial E-step still increases the free energy, so the
+        log-likelihood at the following full E-step is not lower than at the previous one.
+        """
+        rows, comps, indptr = self._active
+        n, d = X.shape
+        K, q = len(self.weights_), self.loadings_.shape[2]
+        order = np.argsort(comps, kind="stable")
+        bounds = np.searchsorted(comps[order], np.arange(K + 1))
+        joint = np.empty(len(rows))
+        z = np.empty((len(rows), q))
+        for k in range(K):  # one small product per component over the rows it is active for
+            sel = order[bounds[k]:bounds[k + 1]]
+            if len(sel) == 0:
+                continue
+            e = X[rows[sel]] - self._shift - self._means_c[k]
+            z[sel] = e @ self._V[k]
+            maha = np.maximum(np.einsum("nd,nd->n", e, e) - np.einsum("nq,nq->n", z[sel], z[sel]),
+                              0.0) / self.noise_variance_[k]
+            joint[sel] = self._log_weights[k] - 0.5 * (d * _LOG_2PI + self._log_det[k] + maha)
+        starts, counts = indptr[:-1], np.diff(indptr)
+        top = np.maximum.reduceat(joint, starts)  # every row has >= 1 active component
+        ex = np.exp(joint - np.repeat(top, counts))
+        total = np.add.reduceat(ex, starts)
+        log_norm = np.log(total) + top
+        R = ex / np.repeat(total, counts)
+        acc = dict(n=n, nk=np.bincount(comps, R, minlength=K), sx=np.zeros((K, d)),
+                   sxx=np.zeros(K), sxv=np.zeros((K, d, q)))
+        for k in range(K):
+            sel = order[bounds[k]:bounds[k + 1]]
+            if len(sel) == 0:
+                continue
+            xk, rk = X[rows[sel]] - self._shift, R[sel]
+            acc["sx"][k] = rk @ xk
+            acc["sxx"][k] = rk @ np.einsum("nd,nd->n", xk, xk)
+            acc["sxv"][k] = xk.T @ (rk[:, None] * (z[sel] + self._offsets[k]))  # x^T V = z + mu^T V
+        worst = np.argsort(log_norm)[:_N_WORST]
+        acc["worst_x"] = X[worst] - self._shift
+        acc["worst_k"] = np.array([comps[indptr[i] + np.argmax(R[indptr[i]:indptr[i + 1]])]
+                                   for i in worst], dtype=int)
+        return float(log_norm.mean()), acc
 
     def _m_step(self, stats, rng) -> bool:
         weights, means_c, W, s2 = ppca_m_step(stats, self.loadings_, self._V, self.noise_variance_,
