@@ -383,3 +383,10 @@ def test_bad_parameters_and_rig_file_are_refused_in_one_line(tmp_path):
                         "outside:=maybe"], env=node_env(tmp_path), capture_output=True,
                        text=True, timeout=30, cwd=tmp_path)
     assert r.returncode == 2 and "parameter 'outside' must be carve or keep" in r.stderr
+    rig_file = tmp_path / "rig.yaml"
+    save_rig(BagReader(DEMO).rig(), rig_file)
+    r = subprocess.run([sys.executable, "-m", "voxpose_ros.carver", "--ros-args", "-p",
+                        f"rig_file:={rig_file}", "-p", "min_views:=7"], env=node_env(tmp_path),
+                       capture_output=True, text=True, timeout=30, cwd=tmp_path)
+    assert r.returncode == 2
+    assert f"parameter 'min_views' is 7 but the rig from {rig_file} has 6 cameras" in r.stderr

@@ -141,7 +141,10 @@ class Carver(Node):
             self.get_logger().error(f"{qos.RIG_TOPIC}: {e}; still waiting for a usable rig")
             return
         if self.rig is None:
-            self._setup(rig, qos.RIG_TOPIC)
+            try:
+                self._setup(rig, qos.RIG_TOPIC)
+            except runtime.ParameterError as e:
+                self.get_logger().error(f"{e}; still waiting for a usable rig")
         elif not rig.allclose(self.rig):
             self.get_logger().warning(f"{qos.RIG_TOPIC}: a different rig arrived; still "
                                       f"carving with the first (restart the node to change)")
@@ -233,7 +236,7 @@ class Carver(Node):
         if self.rig is None:
             return
         for topic, types in self.get_topic_names_and_types():
-            m = names_re_match(topic)
+            m = camera_of_topic(topic)
             if m is None or topic in self._reported:
                 continue
             if m not in self.rig:
@@ -308,7 +311,7 @@ class Carver(Node):
         self._log_summary()
 
 
-def names_re_match(topic: str):
+def camera_of_topic(topic: str):
     """The camera of a ``/cameras/<cam>/silhouette`` topic, or None."""
     from voxpose_core.bag import SILHOUETTE_TOPIC_RE
 
