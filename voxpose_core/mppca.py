@@ -494,10 +494,13 @@ class MPPCA(_BaseMixtureEM):
     -----
     Cost at the paper's scale (350,000 descriptors, d = 200, K = 200, q = 10; measured with
     ``bench/bench_features.py --full`` on one OpenBLAS thread of a loaded 2-core machine): one
-    EM iteration on all rows takes ~12 s in float64 and ~10 s with ``dtype=np.float32``. The
-    recipe ``MPPCA(max_samples=100_000, dtype=np.float32)`` (EM on a 100k subset, then one
-    EM step and a scoring pass on all rows) trained in 274 s for 100 iterations, reaching
-    -143.7 nats per descriptor on all rows (-146.6 with a 50k subset, in 188 s).
+    full EM iteration on all rows takes ~12 s in float64 and ~10 s with ``dtype=np.float32``;
+    a sparse one (``full_e_step_every > 1``) a fraction of that. Measured recipes, 100 EM
+    iterations each, log-likelihood per descriptor on all rows:
+
+    * ``MPPCA(dtype=np.float32, full_e_step_every=5)`` on all rows: 354 s, -141.8;
+    * ``MPPCA(max_samples=100_000, dtype=np.float32)``: 274 s, -143.7;
+    * ``MPPCA(max_samples=50_000, dtype=np.float32)``: 188 s, -146.6.
     """
 
     def __init__(self, n_components: int = 200, n_latent: int = 10, max_iter: int = 100,
