@@ -499,7 +499,8 @@ class MPPCA(_BaseMixtureEM):
     iterations each, log-likelihood per descriptor on all rows:
 
     * ``MPPCA(dtype=np.float32, full_e_step_every=5)`` on all rows: 354 s, -141.8;
-    * ``MPPCA(max_samples=100_000, dtype=np.float32)``: 274 s, -143.7;
+    * ``MPPCA(max_samples=100_000, dtype=np.float32, full_e_step_every=5)``: 96 s, -143.75;
+    * ``MPPCA(max_samples=100_000, dtype=np.float32)``: 274 s, -143.70;
     * ``MPPCA(max_samples=50_000, dtype=np.float32)``: 188 s, -146.6.
     """
 
