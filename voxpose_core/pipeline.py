@@ -38,7 +38,9 @@ class EstimatorConfig:
     n_latent: int = 10               # q of each PPCA
     mppca_max_iter: int = 60
     mppca_tol: float = 1e-4
-    max_descriptors: int = 350_000   # EM sample (the paper: ~350,000 of 1,744 frames)
+    max_descriptors: int = 350_000   # descriptors kept (the paper: ~350,000 of 1,744 frames)
+    em_samples: int = 100_000        # EM runs on this subset, then full steps on all kept
+    float32: bool = True             # the projection product in float32 (mppca.py Notes)
     n_basis: int = 200               # basis voxels per frame
     r_max_factor: float = 1.0 / 3.0  # R_max = h/3
     r_min_factor: float = 2.0        # R_min = 2 l
@@ -50,8 +52,8 @@ class EstimatorConfig:
     pose_variance: float = 0.90      # eq. 1
     encoding: str = "torso6d"
     keep_torso: bool = False
-    width_factors: tuple = (0.5, 0.75, 1.0, 1.5)  # kernel widths, times the median distance
-    max_train_frames: int = 4000
+    width_factors: tuple = (0.5, 0.75, 1.0)  # kernel widths, times the median distance
+    max_train_frames: int = 3000
     mvrvm_tol: float = 1e-2
     seed: int = 0
 
@@ -149,7 +151,8 @@ class PoseEstimator:
 
             return MPPCA(n_components=c.n_components, n_latent=c.n_latent,
                          max_iter=c.mppca_max_iter, tol=c.mppca_tol,
-                         max_samples=c.max_descriptors, random_state=c.seed)
+                         max_samples=c.em_samples,
+                         dtype=np.float32 if c.float32 else np.float64, random_state=c.seed)
         from .kmeans_features import KMeansFeatures
 
         return KMeansFeatures(n_clusters=c.n_components, max_samples=c.max_descriptors,
@@ -182,9 +185,10 @@ class PoseEstimator:
         N = len(observations)
         t0 = time.perf_counter()
         desc, idx = _stack(observations)
-        log(f"  features: {c.features} K={c.n_components} on {len(desc)} descriptors "
-            f"of {N} frames")
-        self.features_ = self._new_features().fit(desc)
+        keep = _cap(np.arange(len(desc)), c.max_descriptors, rng=None)
+        log(f"  features: {c.features} K={c.n_components} on {len(keep)} of {len(desc)} "
+            f"descriptors of {N} frames")
+        self.features_ = self._new_features().fit(desc[keep])
         X = self.features_.transform_sets(desc, idx, n_frames=N)
         t1 = time.perf_counter()
         self.pose_pca_ = PosePCA(variance=c.pose_variance, encoding=c.encoding,
@@ -396,7 +400,8 @@ def _features_from_arrays(cfg, a):
     if cfg.features == "mppca":
         from .mppca import MPPCA
 
-        f = MPPCA(n_components=cfg.n_components, n_latent=cfg.n_latent)
+        f = MPPCA(n_components=cfg.n_components, n_latent=cfg.n_latent,
+                  dtype=np.float32 if cfg.float32 else np.float64)
         params = tuple(np.asarray(a[k], dtype=np.float64) for k in (
             "mppca_weights", "mppca_means", "mppca_loadings", "mppca_noise_variance"))
         K = cfg.n_components

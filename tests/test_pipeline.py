@@ -1,0 +1,140 @@
+"""The estimator pipeline: training from bags, model files, estimate/evaluate commands."""
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from voxpose_core import names
+from voxpose_core.bag import BagReader
+from voxpose_core.cli import main
+from voxpose_core.errors import ModelError
+from voxpose_core.pipeline import (EstimatorConfig, PoseEstimator, observe_bag,
+                                   train_from_bags)
+from voxpose_core.rig import circular_rig
+from voxpose_core.synth import resolve_bvh, synthesize
+
+SMALL = dict(n_components=12, n_latent=3, mppca_max_iter=15, max_descriptors=20000,
+             em_samples=20000, width_factors=(1.0,), max_train_frames=400)
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pipe")
+    rig = circular_rig(n=6)
+    out = {}
+    for name, trial, frames, yaw in (("a", "07_01", (0, 40), 0.0), ("b", "07_02", (0, 40), 90.0),
+                                     ("t", "07_03", (0, 15), 0.0)):
+        p = d / f"{name}.mcap"
+        synthesize(resolve_bvh(trial), p, rig, frames=frames, yaw_deg=yaw, progress=False)
+        out[name] = p
+    return out
+
+
+@pytest.fixture(scope="module")
+def model(bags, tmp_path_factory):
+    cfg = EstimatorConfig(**SMALL)
+    est = train_from_bags([bags["a"], bags["b"]], cfg, log=lambda *a: None)
+    path = tmp_path_factory.mktemp("model") / "m.npz"
+    est.save(path)
+    return est, path
+
+
+def test_observations_follow_the_paper(bags):
+    b = observe_bag(bags["t"], EstimatorConfig())
+    assert len(b.observations) == 15 and b.gt_angles.shape == (15, 42)
+    for o in b.observations:
+        assert o.descriptors.shape[1] == 200          # 4 x 5 x 10 bins
+        assert 150 <= len(o.descriptors) <= 250       # about 200 basis voxels
+        assert 1.6 < o.height < 1.8                   # h = 60 l for a 1.75 m subject
+
+
+def test_model_round_trip_predicts_identically(model, bags):
+    est, path = model
+    again = PoseEstimator.load(path)
+    obs = observe_bag(bags["t"], est.config).observations
+    a1, j1 = est.predict_observations(obs)
+    a2, j2 = again.predict_observations(obs)
+    np.testing.assert_allclose(a2, a1, atol=1e-10)
+    np.testing.assert_allclose(j2, j1, atol=1e-10)
+    assert a1.shape == (15, 42) and j1.shape == (15, 14, 3)
+
+
+def test_training_fits_the_training_frames(model, bags):
+    """On its own training frames the regressor is far better than predicting the mean pose."""
+    from voxpose_core.metrics import mean_rms_deg
+
+    est, _ = model
+    b = observe_bag(bags["a"], est.config)
+    a, j = est.predict_observations(b.observations)
+    err = mean_rms_deg(a, b.gt_angles)
+    mean_pose = np.repeat(b.gt_angles.mean(0, keepdims=True), len(a), axis=0)
+    assert err < 0.6 * mean_rms_deg(mean_pose, b.gt_angles)
+    # The root is placed from the voxels: joints land near the truth.
+    assert np.median(np.linalg.norm(j - b.gt_joints, axis=-1)) < 0.15
+
+
+def test_corrupt_wrong_version_and_missing_arrays_are_refused(model, tmp_path):
+    _, path = model
+    raw = path.read_bytes()
+    bad = tmp_path / "trunc.npz"
+    bad.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ModelError, match="trunc.npz"):
+        PoseEstimator.load(bad)
+
+    z = dict(np.load(path, allow_pickle=False))
+    v2 = tmp_path / "v2.npz"
+    np.savez(v2, **{**z, "version": np.array(99)})
+    with pytest.raises(ModelError, match="version 99"):
+        PoseEstimator.load(v2)
+
+    missing = tmp_path / "missing.npz"
+    np.savez(missing, **{k: v for k, v in z.items() if k != "mppca_loadings"})
+    with pytest.raises(ModelError, match="mppca_loadings"):
+        PoseEstimator.load(missing)
+
+    # A pickled object array is never loaded (no code execution from model files).
+    evil = tmp_path / "evil.npz"
+    np.savez(evil, **{**z, "config_json": np.array([{"x": 1}], dtype=object)})
+    with pytest.raises(ModelError, match="evil.npz"):
+        PoseEstimator.load(evil)
+
+    not_zip = tmp_path / "x.npz"
+    not_zip.write_text("hello")
+    with pytest.raises(ModelError, match="x.npz"):
+        PoseEstimator.load(not_zip)
+
+
+def test_estimate_and_evaluate_commands(model, bags, tmp_path, capsys):
+    _, path = model
+    out = tmp_path / "out.mcap"
+    assert main(["estimate", "--model", str(path), "--bag", str(bags["t"]), "--out", str(out)]) == 0
+    r = BagReader(str(out), require_rig=False)
+    stamps, angles = r.joint_states(names.JOINT_STATES_TOPIC)
+    gt_stamps, _ = BagReader(str(bags["t"])).joint_states(names.GT_JOINT_STATES_TOPIC)
+    np.testing.assert_array_equal(stamps, gt_stamps)  # one estimate per frame, same stamp
+    capsys.readouterr()
+    assert main(["evaluate", "--model", str(path), "--bag", str(bags["t"]), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert set(res) == {"frames", "mean_rms_deg", "per_joint_rms_deg", "heading_rms_deg",
+                        "torso_rotation_rms_deg", "mpjpe_mm", "fps"}
+    assert res["frames"] == 15 and len(res["per_joint_rms_deg"]) == 42
+    assert 0 < res["mean_rms_deg"] < 45
+
+
+def test_bad_model_is_one_line_error(bags, tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK\x03\x04garbage")
+    rc = main(["evaluate", "--model", str(bad), "--bag", str(bags["t"])])
+    err = capsys.readouterr().err
+    assert rc == 2 and "bad.npz" in err and "Traceback" not in err
+
+
+def test_config_refuses_unknown_parameters():
+    from voxpose_core.errors import VoxposeError
+
+    with pytest.raises(VoxposeError, match="n_clusterz"):
+        EstimatorConfig.from_dict({"n_clusterz": 3})
+    with pytest.raises(VoxposeError, match="features"):
+        EstimatorConfig.from_dict({"features": "deep"})
