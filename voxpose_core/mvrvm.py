@@ -603,6 +603,9 @@ class MVRVM:
         """
         P = self.design(X)
         mean = P @ self.weights_.T
+        if return_std and self.sigma_ is None:
+            raise ValueError("predict(return_std=True): this model was stored without its "
+                             "posterior covariance (to_arrays(include_sigma=False))")
         if not return_std:
             return mean[:, 0] if getattr(self, "_y_1d", False) else mean
         v = 1.0 + np.einsum("ij,jk,ik->i", P, self.sigma_, P)
@@ -612,15 +615,22 @@ class MVRVM:
         return mean, std
 
     # ----------------------------------------------------------------- state
-    def to_arrays(self, prefix="mvrvm_"):
-        """Learned state as a dict of numpy arrays (for ``allow_pickle=False`` model files)."""
+    def to_arrays(self, prefix="mvrvm_", include_sigma=True):
+        """Learned state as a dict of numpy arrays (for ``allow_pickle=False`` model files).
+
+        ``include_sigma=False`` leaves out the posterior covariance (R+1 x R+1, the bulk of a
+        model with many relevance vectors); the loaded model then predicts means only.
+        """
         if callable(self.kernel):
             raise ValueError("to_arrays: a callable kernel cannot be stored; use kernel='rbf'")
-        return {prefix + "width": np.array(self.width_),
-                prefix + "relevance_vectors": self.relevance_vectors_,
-                prefix + "relevance_X": self.relevance_X_,
-                prefix + "weights": self.weights_, prefix + "alpha": self.alpha_,
-                prefix + "beta": self.beta_, prefix + "sigma": self.sigma_}
+        out = {prefix + "width": np.array(self.width_),
+               prefix + "relevance_vectors": self.relevance_vectors_,
+               prefix + "relevance_X": self.relevance_X_,
+               prefix + "weights": self.weights_, prefix + "alpha": self.alpha_,
+               prefix + "beta": self.beta_}
+        if include_sigma:
+            out[prefix + "sigma"] = self.sigma_
+        return out
 
     @classmethod
     def from_arrays(cls, arrays, prefix="mvrvm_"):
@@ -634,7 +644,8 @@ class MVRVM:
         m.alpha_ = np.asarray(arrays[prefix + "alpha"], dtype=float)
         m.bias_relevant_ = bool(np.isfinite(m.alpha_[0]))
         m.beta_ = np.asarray(arrays[prefix + "beta"], dtype=float)
-        m.sigma_ = np.asarray(arrays[prefix + "sigma"], dtype=float)
+        m.sigma_ = (np.asarray(arrays[prefix + "sigma"], dtype=float)
+                    if prefix + "sigma" in arrays else None)
         m._y_1d = False
         return m
 

@@ -294,7 +294,7 @@ class PoseEstimator:
         }
         arrays.update(_features_to_arrays(self.features_))
         arrays.update(self.pose_pca_.to_arrays())
-        arrays.update(self.regressor_.to_arrays())
+        arrays.update(self.regressor_.to_arrays(include_sigma=False))
         t = self.template()
         arrays.update({"template_names": np.array(t.names), "template_parents": t.parents,
                        "template_offsets": t.offsets})
