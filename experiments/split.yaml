@@ -4,7 +4,8 @@
 # The only turning walk ("09_12", "navigate: walk forward, backward, sideways", 16 s) is kept for
 # testing, as the paper tests on spiral walking; the training set covers headings with the
 # turning parts of "01_01" ("forward jumps, turn around") and with every training trial rendered
-# a second time turned about the vertical by a seeded random angle (synth --yaw).
+# again, turned about the vertical (synth --yaw), yaw_copies times at evenly spread angles from
+# a seeded random start.
 format: voxpose-split/1
 fps: 30
 cameras: 6
@@ -20,5 +21,5 @@ test:
 # Subject heights (metres) drawn per training trial, seeded; test trials use 1.75.
 train_heights: [1.60, 1.95]
 test_height: 1.75
-yaw_copies: 1
+yaw_copies: 3
 seed: 2006

@@ -41,6 +41,7 @@ class EstimatorConfig:
     max_descriptors: int = 350_000   # descriptors kept (the paper: ~350,000 of 1,744 frames)
     em_samples: int = 100_000        # EM runs on this subset, then full steps on all kept
     float32: bool = True             # the projection product in float32 (mppca.py Notes)
+    em_full_every: int = 5           # a full E-step every n iterations, sparse ones between
     n_basis: int = 200               # basis voxels per frame
     r_max_factor: float = 1.0 / 3.0  # R_max = h/3
     r_min_factor: float = 2.0        # R_min = 2 l
@@ -55,6 +56,7 @@ class EstimatorConfig:
     width_factors: tuple = (0.5, 0.75, 1.0)  # kernel widths, times the median distance
     max_train_frames: int = 3000
     mvrvm_tol: float = 1e-2
+    mvrvm_max_iter: int = 10000
     seed: int = 0
 
     @classmethod
@@ -151,7 +153,7 @@ class PoseEstimator:
 
             return MPPCA(n_components=c.n_components, n_latent=c.n_latent,
                          max_iter=c.mppca_max_iter, tol=c.mppca_tol,
-                         max_samples=c.em_samples,
+                         max_samples=c.em_samples, full_e_step_every=c.em_full_every,
                          dtype=np.float32 if c.float32 else np.float64, random_state=c.seed)
         from .kmeans_features import KMeansFeatures
 
@@ -207,7 +209,7 @@ class PoseEstimator:
             tr = ~val
             trs = _cap(np.flatnonzero(tr), c.max_train_frames, rng)
             for w in widths:
-                m = MVRVM(width=w, tol=c.mvrvm_tol).fit(X[trs], Y[trs])
+                m = MVRVM(width=w, tol=c.mvrvm_tol, max_iter=c.mvrvm_max_iter).fit(X[trs], Y[trs])
                 err = _angle_error(self, m.predict(X[val]), angles[val])
                 self.validation_.append({"width": float(w), "val_mean_rms_deg": err,
                                          "n_relevance": int(m.n_relevance_)})
@@ -218,7 +220,7 @@ class PoseEstimator:
         else:
             self.width_ = widths[0]
         keep = _cap(np.arange(N), c.max_train_frames, rng)
-        self.regressor_ = MVRVM(width=self.width_, tol=c.mvrvm_tol).fit(X[keep], Y[keep])
+        self.regressor_ = MVRVM(width=self.width_, tol=c.mvrvm_tol, max_iter=c.mvrvm_max_iter).fit(X[keep], Y[keep])
         self.n_train_ = len(keep)
         heights = np.array([o.height for o in observations])
         self.height_ratio_ = (float(np.median(np.asarray(true_heights) / heights))
@@ -534,7 +536,10 @@ def train_from_bags(paths, config: EstimatorConfig, log=print) -> PoseEstimator:
     t0 = time.perf_counter()
     bags = observe_bags(paths, config)
     obs, angles, roots, heights, groups = [], [], [], [], []
-    for g, b in enumerate(bags):
+    # Validation holds out whole trials: a turned copy (<trial>_yaw<deg>.mcap) is its trial.
+    trials = sorted({Path(b.path).stem.split("_yaw")[0] for b in bags})
+    for b in bags:
+        g = trials.index(Path(b.path).stem.split("_yaw")[0])
         if b.gt_angles is None or b.gt_joints is None:
             raise VoxposeError(f"{b.path}: no ground truth (/ground_truth/joint_states and "
                                "/ground_truth/joints) to train on")
