@@ -76,8 +76,13 @@ class Skeleton:
     @property
     def channel_starts(self) -> np.ndarray:
         """Column of each joint's first channel in a frame row, shape (J,)."""
-        counts = np.array([len(c) for c in self.channels], dtype=int)
-        return np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        key = tuple(self.channels)  # cached: forward kinematics asks for it per joint
+        cached = self.__dict__.get("_starts")
+        if cached is None or cached[0] != key:
+            counts = np.array([len(c) for c in key], dtype=int)
+            cached = (key, np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int))
+            self.__dict__["_starts"] = cached
+        return cached[1]
 
     def index(self, name: str) -> int:
         """Index of joint ``name``; raises BVHError naming the file if absent."""
