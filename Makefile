@@ -3,7 +3,7 @@
 VENV ?= .venv
 STAMP := $(VENV)/.voxpose-installed
 
-.PHONY: demo test setup bench clean-venv
+.PHONY: demo test setup bench dataset model clean-venv
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh scripts/build_msgs.sh $(wildcard msgs_schema/msg/*.msg)
 	bash scripts/bootstrap.sh $(VENV)
@@ -16,8 +16,21 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q tests
 
+# Speed benchmarks (they print rates; none is a timed test).
 bench: $(STAMP)
-	$(VENV)/bin/python bench/bench_geometry.py
+	$(VENV)/bin/python bench/bench_render.py --frames 200
+	$(VENV)/bin/python bench/bench_carve.py --frames 200
+	$(VENV)/bin/python bench/bench_features.py --frames 100 --skip mppca,kmeans
+	$(VENV)/bin/python bench/bench_bag.py
+
+# The training and test bags of the documented split (experiments/split.yaml).
+dataset: $(STAMP)
+	$(VENV)/bin/python -m voxpose_core.dataset --split experiments/split.yaml --out build/dataset
+
+# Re-create the bundled default model from the vendored motion capture.
+model: dataset
+	$(VENV)/bin/voxpose train --bag build/dataset/train/*.mcap \
+	  --config experiments/default_model.yaml --out voxpose_core/data/models/default.npz
 
 clean-venv:
 	rm -rf $(VENV)

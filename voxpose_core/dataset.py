@@ -99,6 +99,11 @@ def build(split_path, out_dir, sides=("train", "test"), workers=None):
         d = Path(out_dir) / side
         d.mkdir(parents=True, exist_ok=True)
         jobs = plan(split, side)
+        wanted = {f"{j['name']}.mcap" for j in jobs}
+        for stale in d.glob("*.mcap"):  # bags of an older split would leak into *.mcap globs
+            if stale.name not in wanted:
+                stale.unlink()
+                stale.with_suffix(".json").unlink(missing_ok=True)
         with ProcessPoolExecutor(max_workers=workers) as pool:
             done = list(pool.map(_render, [(j, str(d)) for j in jobs]))
         for (path, what), job in zip(done, jobs):
