@@ -4,8 +4,8 @@
 # The only turning walk ("09_12", "navigate: walk forward, backward, sideways", 16 s) is kept for
 # testing, as the paper tests on spiral walking; the training set covers headings with the
 # turning parts of "01_01" ("forward jumps, turn around") and with every training trial rendered
-# again, turned about the vertical (synth --yaw), yaw_copies times at evenly spread angles from
-# a seeded random start.
+# again, turned about the vertical (synth --yaw), yaw_copies times at evenly spread angles with a
+# seeded jitter of up to a quarter step.
 format: voxpose-split/1
 fps: 30
 cameras: 6

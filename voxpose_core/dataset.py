@@ -58,12 +58,12 @@ def plan(split: dict, side: str):
             if side == "train":
                 lo, hi = split.get("train_heights", [1.75, 1.75])
                 height = float(np.round(rng.uniform(lo, hi), 3))
-                # Copies turned by evenly spread angles from a random start: every heading
-                # sector is covered and no two copies coincide.
+                # Copies turned by evenly spread angles (the original at 0), each jittered by
+                # up to a quarter step: every heading sector is covered, no two coincide.
                 n = int(split.get("yaw_copies", 0))
-                start = rng.uniform(0, 360 / (n + 1))
-                yaws = [0.0] + [float(np.round((start + k * 360 / (n + 1) + 180) % 360 - 180, 1))
-                                for k in range(1, n + 1)]
+                step = 360.0 / (n + 1)
+                yaws = [0.0] + [float(np.round((k * step + rng.uniform(-step, step) / 4 + 180)
+                                               % 360 - 180, 1)) for k in range(1, n + 1)]
             else:
                 height = float(split.get("test_height", 1.75))
                 yaws = [0.0]
