@@ -1,0 +1,12 @@
+# Parameters of the estimator node (voxpose_ros/estimator.py), with their defaults.
+#   voxpose-estimator --ros-args --params-file config/estimator.yaml
+# In: /voxels (voxpose_msgs/msg/VoxelGrid).
+# Out: /joint_states (sensor_msgs/JointState, 42 names), /joints (geometry_msgs/PoseArray,
+# world), both stamped with the grid's capture stamp; /voxpose/status (std_msgs/String, JSON).
+estimator:
+  ros__parameters:
+    model: ""               # a model file (.npz); empty: the bundled default model
+    queue_depth: 1          # grids waiting; when full the oldest is skipped (counted)
+    reliability: reliable   # or best_effort, for a best-effort carver
+    status_period: 1.0      # seconds between /voxpose/status messages
+    summary_period: 10.0    # seconds between summary log lines (0: only at shutdown)

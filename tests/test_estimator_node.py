@@ -1,0 +1,303 @@
+"""The estimator node as a real process over real DDS (localhost discovery, the random domain of
+conftest).
+
+A short synthetic bag (CMU 07_01, 20 frames, 6 cameras) is carved offline with ``carve_bag``
+into ``/voxels``. Checked:
+
+- the player node plays those grids to the estimator node: every VoxelGrid comes out as exactly
+  one JointState (the 42 contract names) and one PoseArray (14 poses, frame world, identity
+  orientations) with the grid's stamp, and the live result equals ``PoseEstimator.predict`` on
+  the same grids offline (angles and joints to 1e-6);
+- malformed grids (sizes that disagree with the occupancy bytes, a wrong occupied_count, a zero
+  voxel size, an empty grid) are logged naming /voxels and the field, counted as bad, and the
+  node goes on estimating the good grids after them;
+- under overload (a burst, ``queue_depth: 1``) the newest grid is always estimated and every
+  received grid is either published or counted as skipped (the JSON status);
+- a missing or damaged model: one line naming the file, exit code 2.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from voxpose_core import names  # noqa: E402
+from voxpose_core.bag import BagReader  # noqa: E402
+from voxpose_core.carve import carve_bag  # noqa: E402
+from voxpose_core.pipeline import PoseEstimator  # noqa: E402
+from voxpose_core.rig import circular_rig  # noqa: E402
+from voxpose_core.synth import resolve_bvh, synthesize  # noqa: E402
+
+N_FRAMES = 20
+
+
+@pytest.fixture(scope="module")
+def voxel_bag(tmp_path_factory):
+    d = tmp_path_factory.mktemp("estimator_bags")
+    synthesize(resolve_bvh("07_01"), d / "sil.mcap", circular_rig(6), frames=(0, N_FRAMES),
+               progress=False)
+    carve_bag(str(d / "sil.mcap"), str(d / "voxels.mcap"))
+    return d / "voxels.mcap"
+
+
+@pytest.fixture(scope="module")
+def grids(voxel_bag):
+    return list(BagReader(voxel_bag).voxel_grids(names.VOXELS_TOPIC))
+
+
+@pytest.fixture(scope="module")
+def offline(grids):
+    est = PoseEstimator.load()
+    return {s: est.predict(g) for s, g in grids}
+
+
+class Probe:
+    """An rclpy node in the test process, spun in a thread: subscribes, publishes, waits."""
+
+    def __init__(self):
+        from voxpose_ros import runtime
+
+        runtime.prepare_environment()
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("probe", context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.got = defaultdict(list)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        while not self._stop.is_set():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def subscribe(self, topic, type_name, depth=200):
+        from voxpose_ros import qos, runtime
+
+        self.node.create_subscription(runtime.message_class(type_name), topic,
+                                      lambda m, t=topic: self.got[t].append(m),
+                                      qos.stream_qos(depth))
+
+    def publisher(self, topic, type_name, depth=200):
+        from voxpose_ros import qos, runtime
+
+        return self.node.create_publisher(runtime.message_class(type_name), topic,
+                                          qos.stream_qos(depth))
+
+    def status(self):
+        """The estimator's latest JSON status, or None."""
+        for m in reversed(self.got["/voxpose/status"]):
+            s = json.loads(m.data)
+            if s.get("node") == "estimator":
+                return s
+        return None
+
+    @staticmethod
+    def wait_for(pred, timeout=30.0, what="condition"):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred():
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+@pytest.fixture()
+def probe():
+    p = Probe()
+    p.subscribe(names.JOINT_STATES_TOPIC, "sensor_msgs/msg/JointState")
+    p.subscribe(names.JOINTS_TOPIC, "geometry_msgs/msg/PoseArray")
+    p.subscribe("/voxpose/status", "std_msgs/msg/String")
+    yield p
+    p.close()
+
+
+def node_env(tmp_path) -> dict:
+    env = dict(os.environ)
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def start_estimator(tmp_path, *params):
+    args = ["--ros-args", "-p", "status_period:=0.2", "-p", "summary_period:=0.0"]
+    for p in params:
+        args += ["-p", p]
+    log = open(tmp_path / "estimator.log", "wb")
+    return subprocess.Popen([sys.executable, "-m", "voxpose_ros.estimator", *args],
+                            env=node_env(tmp_path), stdout=log, stderr=subprocess.STDOUT,
+                            cwd=tmp_path)
+
+
+def stop(proc, tmp_path) -> str:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            assert proc.wait(timeout=15) == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return (tmp_path / "estimator.log").read_text()
+
+
+def wait_ready(probe, proc):
+    """The estimator is up (its status arrives) and its /joint_states publisher is matched."""
+    probe.wait_for(lambda: proc.poll() is not None or (
+        probe.status() is not None and probe.node.count_publishers(names.JOINT_STATES_TOPIC)),
+        what="the estimator's status")
+    assert proc.poll() is None, "the estimator died"
+
+
+def stamp_of(msg) -> int:
+    from voxpose_ros.convert import stamp_ns
+
+    return stamp_ns(msg.header.stamp)
+
+
+# ---------------------------------------------------------------------- tests
+def test_every_grid_one_joint_state_equal_to_offline(voxel_bag, offline, probe, tmp_path):
+    from voxpose_ros.convert import pose_array_to_points
+
+    est = start_estimator(tmp_path, "queue_depth:=100")
+    try:
+        wait_ready(probe, est)
+        r = subprocess.run([sys.executable, "-m", "voxpose_ros.player", "--ros-args",
+                            "-p", f"bag:={voxel_bag}", "-p", "rate:=2.0",
+                            "-p", f"topics:=[{names.VOXELS_TOPIC}]",
+                            "-p", "wait_for_subscribers:=1", "-p", "wait_timeout:=20.0"],
+                           env=node_env(tmp_path), capture_output=True, text=True, timeout=60,
+                           cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert "playing without" not in r.stderr
+        js, ja = probe.got[names.JOINT_STATES_TOPIC], probe.got[names.JOINTS_TOPIC]
+        probe.wait_for(lambda: len(js) >= N_FRAMES and len(ja) >= N_FRAMES, timeout=40,
+                       what=f"{N_FRAMES} joint states")
+        time.sleep(0.3)  # nothing more may come
+        status = probe.status()
+    finally:
+        log = stop(est, tmp_path)
+    assert [stamp_of(m) for m in js] == sorted(offline)  # one each, in order, same stamps
+    assert sorted(stamp_of(m) for m in ja) == sorted(offline)
+    for m in js:
+        assert list(m.name) == list(names.ANGLE_NAMES)
+        np.testing.assert_allclose(m.position, offline[stamp_of(m)][0], rtol=0, atol=1e-6)
+    for m in ja:
+        assert m.header.frame_id == names.WORLD_FRAME
+        assert all((p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
+                   == (0, 0, 0, 1) for p in m.poses)
+        np.testing.assert_allclose(pose_array_to_points(m, names.JOINTS_TOPIC, 14),
+                                   offline[stamp_of(m)][1], rtol=0, atol=1e-6)
+    assert status["skipped"] == 0 and status["bad"] == 0
+    assert f"received {N_FRAMES} grids, published {N_FRAMES}, skipped 0" in log
+
+
+def _bad_grids(good_msg):
+    """Malformed copies of a good message, and the field each error must name."""
+    import copy
+
+    def variant(**fields):
+        m = copy.deepcopy(good_msg)
+        for k, v in fields.items():
+            setattr(m, k, v)
+        return m
+
+    return [
+        (variant(size_x=good_msg.size_x + 3), "field 'occupancy'"),
+        (variant(occupied_count=good_msg.occupied_count + 1), "field 'occupied_count'"),
+        (variant(voxel_size=0.0), "field 'voxel_size'"),
+        (variant(occupancy=[0] * len(good_msg.occupancy), occupied_count=0),
+         "field 'occupancy' has no occupied voxel"),
+    ]
+
+
+def test_bad_grids_logged_node_keeps_running(grids, offline, probe, tmp_path):
+    from voxpose_ros.convert import to_time, voxel_grid_to_msg
+
+    est = start_estimator(tmp_path, "queue_depth:=20")
+    pub = probe.publisher(names.VOXELS_TOPIC, "voxpose_msgs/msg/VoxelGrid")
+    try:
+        wait_ready(probe, est)
+        probe.wait_for(lambda: pub.get_subscription_count() >= 1, what="the estimator on /voxels")
+        (s0, g0), (s1, g1) = grids[0], grids[1]
+        good = voxel_grid_to_msg(g0, s0)
+        bad = _bad_grids(good)
+        for i, (m, _) in enumerate(bad):
+            m.header.stamp = to_time(s0 + 1 + i)
+            pub.publish(m)
+        pub.publish(voxel_grid_to_msg(g1, s1))
+        js = probe.got[names.JOINT_STATES_TOPIC]
+        probe.wait_for(lambda: js, what="the good grid's joint state")
+        probe.wait_for(lambda: probe.status()["bad"] == len(bad), what="the bad count")
+        assert est.poll() is None
+    finally:
+        log = stop(est, tmp_path)
+    assert [stamp_of(m) for m in js] == [s1]
+    np.testing.assert_allclose(js[0].position, offline[s1][0], rtol=0, atol=1e-6)
+    for _, field in bad:
+        assert f"/voxels: {field}" in log, field
+    assert "Traceback" not in log
+
+
+def test_overload_keeps_the_newest_and_counts_skipped(grids, offline, probe, tmp_path):
+    from voxpose_ros.convert import voxel_grid_to_msg
+
+    est = start_estimator(tmp_path, "queue_depth:=1")
+    pub = probe.publisher(names.VOXELS_TOPIC, "voxpose_msgs/msg/VoxelGrid")
+    try:
+        wait_ready(probe, est)
+        probe.wait_for(lambda: pub.get_subscription_count() >= 1, what="the estimator on /voxels")
+        for s, g in grids:  # a burst: far faster than ~70 ms per frame
+            pub.publish(voxel_grid_to_msg(g, s))
+        last = grids[-1][0]
+        js = probe.got[names.JOINT_STATES_TOPIC]
+        probe.wait_for(lambda: js and stamp_of(js[-1]) == last, what="the newest grid")
+        probe.wait_for(lambda: probe.status()["pending"] == 0, what="an idle estimator")
+        time.sleep(0.3)
+        s = probe.status()
+    finally:
+        stop(est, tmp_path)
+    stamps = [stamp_of(m) for m in js]
+    assert stamps == sorted(set(stamps))  # each at most once, in order
+    assert s["published"] == len(js) and s["bad"] == 0
+    assert s["published"] + s["skipped"] == s["received"] <= len(grids)
+    assert s["skipped"] >= 1 and len(js) < len(grids)
+    for m in js:
+        np.testing.assert_allclose(m.position, offline[stamp_of(m)][0], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("content, problem", [(None, "no such model file"),
+                                              (b"not a zip", "not a readable model file")])
+def test_missing_or_damaged_model_one_line_exit_2(tmp_path, content, problem):
+    model = tmp_path / "model.npz"
+    if content is not None:
+        model.write_bytes(content)
+    r = subprocess.run([sys.executable, "-m", "voxpose_ros.estimator", "--ros-args",
+                        "-p", f"model:={model}"], env=node_env(tmp_path), capture_output=True,
+                       text=True, timeout=30, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip()]
+    assert len(lines) == 1 and str(model) in lines[0] and problem in lines[0], lines

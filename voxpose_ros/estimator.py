@@ -1,0 +1,199 @@
+"""``estimator`` node: ``/voxels`` -> ``/joint_states`` and ``/joints``.
+
+A thin adapter around :class:`voxpose_core.pipeline.PoseEstimator`: each
+``voxpose_msgs/msg/VoxelGrid`` is converted (:func:`convert.msg_to_voxel_grid`), estimated
+(``PoseEstimator.predict``: 3DSC -> MPPCA -> MVRVM -> 42 angles, FK -> 14 joints) and
+published as the contract's ``sensor_msgs/msg/JointState`` (42 names) and
+``geometry_msgs/msg/PoseArray`` (frame ``world``, identity orientations), both stamped with the
+grid's header stamp, the capture stamp.
+
+Overload: a frame takes ~70 ms, cameras come at 30 Hz. The subscription callback only puts the
+message in a mailbox of ``queue_depth`` slots (default 1: the newest frame) and a worker thread
+estimates what is there, so the executor keeps taking messages while a frame is estimated and
+every message that is pushed out of the mailbox unestimated is counted (``skipped``). The worker
+publishes (rclpy publishers are thread-safe); the single-threaded executor only moves messages.
+
+A malformed grid (sizes that disagree with the occupancy bytes, a wrong ``occupied_count``, a
+non-positive ``voxel_size``, an empty grid) is logged naming the topic and the field, counted
+(``bad``) and skipped; the node keeps running. A missing or damaged model is one line and exit
+code 2 (``runtime.run_node``).
+
+Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (counts,
+estimate time, capture-to-publish latency of live stamps), like the carver's; every
+``summary_period`` and at shutdown one log line.
+
+Parameters: ``model``, ``queue_depth``, ``reliability``, ``status_period``, ``summary_period``.
+See ``config/estimator.yaml``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections import deque
+
+from rclpy.node import Node
+
+from voxpose_core import names
+from voxpose_core.pipeline import DEFAULT_MODEL, PoseEstimator
+
+from . import convert, qos, runtime
+from .carver import STATUS_TOPIC, _Window
+
+VOXEL_GRID_TYPE = "voxpose_msgs/msg/VoxelGrid"
+
+DEFAULTS = {
+    "model": "",
+    "queue_depth": 1,
+    "reliability": "reliable",
+    "status_period": 1.0,
+    "summary_period": 10.0,
+}
+DESCRIPTIONS = {
+    "model": "the model file (.npz); empty: the model bundled with voxpose",
+    "queue_depth": "grids waiting to be estimated; when full the oldest is skipped (1: only "
+                   "the newest frame is kept under overload)",
+    "reliability": "subscription reliability: reliable or best_effort",
+    "status_period": "seconds between JSON status messages on /voxpose/status",
+    "summary_period": "seconds between summary log lines (0: only at shutdown)",
+}
+
+
+class Estimator(Node):
+    NODE_NAME = "estimator"
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        p = self.params = runtime.declare(self, DEFAULTS, DESCRIPTIONS)
+        if p["queue_depth"] < 1:
+            raise runtime.ParameterError(f"parameter 'queue_depth' must be >= 1, got "
+                                         f"{p['queue_depth']}")
+        try:
+            sub_qos = qos.subscription_qos(p["reliability"], max(10, p["queue_depth"]))
+        except ValueError as e:
+            raise runtime.ParameterError(f"parameter 'reliability': {e}") from None
+        self.model_path = p["model"] or str(DEFAULT_MODEL)
+        self._est = PoseEstimator.load(self.model_path)  # ModelError: one line, exit code 2
+        self._joint_states = self.create_publisher(runtime.message_class(
+            "sensor_msgs/msg/JointState"), names.JOINT_STATES_TOPIC, qos.stream_qos(10))
+        self._joints = self.create_publisher(runtime.message_class(
+            "geometry_msgs/msg/PoseArray"), names.JOINTS_TOPIC, qos.stream_qos(10))
+        self._string = runtime.message_class(qos.RIG_TYPE)
+        self._status = self.create_publisher(self._string, STATUS_TOPIC, qos.stream_qos(10))
+        self.received = self.published = self.skipped = self.bad = 0
+        self._mailbox = deque()
+        self._cv = threading.Condition()
+        self._busy = False
+        self._stop = False
+        self._predict_ms, self._latency_ms = _Window(), _Window()
+        self._started = time.monotonic()
+        self._last_bad = ("", -1e9)
+        self.create_subscription(runtime.message_class(VOXEL_GRID_TYPE), names.VOXELS_TOPIC,
+                                 self._on_voxels, sub_qos)
+        self.create_timer(p["status_period"], self._publish_status)
+        if p["summary_period"] > 0:
+            self.create_timer(p["summary_period"], self._log_summary)
+        self._worker = threading.Thread(target=self._work, name="estimator", daemon=True)
+        self._worker.start()
+        self.get_logger().info(f"model {self.model_path} loaded; estimating {names.VOXELS_TOPIC} "
+                               f"-> {names.JOINT_STATES_TOPIC}, {names.JOINTS_TOPIC} "
+                               f"(queue_depth {p['queue_depth']})")
+
+    # the mailbox ---------------------------------------------------------------------------
+    def _on_voxels(self, msg) -> None:
+        with self._cv:
+            self.received += 1
+            if len(self._mailbox) >= self.params["queue_depth"]:
+                self._mailbox.popleft()
+                self.skipped += 1
+            self._mailbox.append(msg)
+            self._cv.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._cv:
+                while not self._mailbox and not self._stop:
+                    self._cv.wait()
+                if self._stop:
+                    return
+                msg = self._mailbox.popleft()
+                self._busy = True
+            try:
+                self._estimate(msg)
+            finally:
+                with self._cv:
+                    self._busy = False
+
+    def _estimate(self, msg) -> None:
+        topic = names.VOXELS_TOPIC
+        try:
+            stamp = convert.stamp_ns(msg.header.stamp)
+            grid = convert.msg_to_voxel_grid(msg, topic)
+            if grid.count == 0:
+                raise convert.ConversionError(f"{topic}: field 'occupancy' has no occupied "
+                                              f"voxel (occupied_count 0): nothing was carved")
+            t0 = time.perf_counter()
+            angles, joints = self._est.predict(grid)
+            took = time.perf_counter() - t0
+        except Exception as e:  # ConversionError names topic and field; anything else too
+            self.bad += 1
+            text = str(e) if isinstance(e, convert.ConversionError) else (
+                f"{topic}: frame not estimated ({type(e).__name__}: {e})")
+            self._log_bad(text)
+            return
+        self._joint_states.publish(convert.joint_state_msg(angles, stamp))
+        self._joints.publish(convert.pose_array_msg(joints, stamp))
+        self.published += 1
+        self._predict_ms.add(took * 1e3)
+        latency = (time.time_ns() - stamp) / 1e6
+        if 0 <= latency < 60e3:  # live stamps only (a replayed bag's are long past)
+            self._latency_ms.add(latency)
+
+    def _log_bad(self, text: str) -> None:
+        """Every bad grid is counted; the same complaint is logged at most once a second."""
+        now = time.monotonic()
+        last_text, last_t = self._last_bad
+        if text != last_text or now - last_t > 1.0:
+            self._last_bad = (text, now)
+            self.get_logger().error(f"{text}; skipped")
+
+    # status --------------------------------------------------------------------------------
+    def stats(self) -> dict:
+        with self._cv:
+            pending = len(self._mailbox) + int(self._busy)
+        return {"node": self.get_name(), "uptime_s": round(time.monotonic() - self._started, 1),
+                "model": self.model_path, "received": self.received,
+                "published": self.published, "skipped": self.skipped, "bad": self.bad,
+                "pending": pending, "predict_ms": self._predict_ms.summary(),
+                "latency_ms": self._latency_ms.summary()}
+
+    def _publish_status(self) -> None:
+        self._status.publish(self._string(data=json.dumps(self.stats(), sort_keys=True)))
+
+    def summary_line(self) -> str:
+        s = self.stats()
+        ms = s["predict_ms"].get("median", float("nan"))
+        return (f"summary: received {s['received']} grids, published {s['published']}, skipped "
+                f"{s['skipped']} (overload), bad {s['bad']}, pending {s['pending']}; estimate "
+                f"{ms} ms median")
+
+    def _log_summary(self) -> None:
+        self.get_logger().info(self.summary_line())
+
+    def close(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._cv.notify()
+        if self._worker.is_alive():
+            self._worker.join(timeout=5.0)  # the frame being estimated (~0.1 s)
+        self._log_summary()
+
+
+def main(args=None) -> int:
+    return runtime.run_node(Estimator, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
