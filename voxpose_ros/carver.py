@@ -6,7 +6,10 @@ mono8, width, height, step, data length: :func:`convert.image_to_array`); a bad 
 with its topic and field, counted, and skipped. Frames are paired by header stamp
 (:class:`~voxpose_core.sync.StampSynchronizer`, a timer calls ``poll``), carved by
 :class:`~voxpose_core.carve.AdaptiveCarver` and published as ``voxpose_msgs/msg/VoxelGrid``
-stamped with the capture stamp, frame ``world``.
+stamped with the capture stamp, frame ``world``. Carving runs in the executor's thread (a
+carving thread starves the receiving one on two cores, and frames then time out); the time
+spent carving is left out of ``timeout_ms``, and ``queue_depth`` must cover the first carve,
+which builds the lookup tables (about a second).
 
 k of n: with ``min_views: k`` a frame that lacks cameras (one stopped, or sent a bad image) is
 carved from the ones it has when at least k are there, a missing camera counting as one that
@@ -80,7 +83,7 @@ class _Window:
     def summary(self) -> dict:
         if not self.values:
             return {}
-        a = np.asarray(self.values)
+        a = np.asarray(list(self.values))
         return {"median": round(float(np.median(a)), 3),
                 "p99": round(float(np.percentile(a, 99)), 3), "last": round(a[-1], 3)}
 
