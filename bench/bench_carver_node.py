@@ -6,8 +6,8 @@ sending as the capture stamp; the carver node (``python -m voxpose_ros.carver``,
 file); this process receives ``/voxels`` and ``/voxpose/status``. Printed: frames sent and
 carved, lost (sent - received), latency from the capture stamp to the receipt of /voxels
 (median, p99; all frames, and after a warm-up that holds the ~1 s first carve, which builds
-the lookup tables, and the backlog behind it), and the carver's CPU time (from /proc during the run, and the
-child's rusage at exit).
+the lookup tables, and the backlog behind it), and the carver's CPU time (from /proc during
+the run, and the child's rusage at exit).
 
     python bench/bench_carver_node.py --seconds 20 [--rate 30] [--frames 30] [--warmup 3]
 """
