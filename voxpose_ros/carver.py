@@ -18,8 +18,14 @@ camera that comes back is simply in the next frames again.
 
 Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (per-camera
 rates, counts, carve time and capture-to-publish latency; no diagnostic_msgs needed); every
-``summary_period`` and at shutdown one log line with the counts. Topics of cameras that are not
-in the rig, or that carry another type, are reported once.
+``summary_period`` and at shutdown one log line with the counts. Status keys: ``node``,
+``uptime_s``, ``rig``, ``carved``, ``partial`` (k of n), ``dropped``, ``pending``,
+``carve_ms`` and ``latency_ms`` (``median``, ``p99``, ``last``; latency only for live stamps),
+``cameras``: name -> ``rate_hz``, ``received``, ``bad``, ``missing``, ``late``, ``repeated``,
+``backwards``.
+
+Topics of cameras that are not in the rig, or that carry another type, are reported once; a
+camera missing from ``stale_frames`` frames in a row is reported, and its return.
 """
 
 from __future__ import annotations
