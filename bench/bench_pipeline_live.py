@@ -1,0 +1,168 @@
+"""The live pipeline under load: 6 cameras of 640x480 mono8 at 30 Hz through carver and
+estimator over DDS.
+
+Four processes: the synthetic camera publisher of ``bench_carver_node.py --publish`` (the
+bundled bag's silhouettes, pre-decoded, looped, stamped with the wall-clock time of sending:
+the capture stamp), the carver node (rig from a file), the estimator node (the live setting
+``queue_depth: 1``: under overload only the newest grid waits) and this process, which
+receives ``/joint_states``, ``/voxels`` and ``/voxpose/status``. Printed: frames sent, carved
+and estimated, lost (with where: dropped by the carver, skipped by the estimator, lost on the
+wire), latency from the capture stamp to the receipt of the JointState (median, p99; all
+frames and after the warm-up), the estimator's own capture-to-publish latency and estimate
+time, and the CPU of every process (user+sys from /proc/<pid>/stat over the run's wall time).
+
+    python bench/bench_pipeline_live.py [SECONDS] [--rate 30] [--frames 30] [--queue-depth 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+DEMO = REPO / "bags" / "demo_09_12.mcap"
+
+from bench_carver_node import cpu_seconds, node_in_thread  # noqa: E402
+
+
+def start_node(module, params, env, tmp, name):
+    args = ["--ros-args"]
+    for k, v in params.items():
+        args += ["-p", f"{k}:={v}"]
+    log = open(tmp / f"{name}.log", "wb")
+    return subprocess.Popen([sys.executable, "-m", module, *args], env=env, stdout=log,
+                            stderr=subprocess.STDOUT, cwd=tmp)
+
+
+def stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def bench(args) -> int:
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from voxpose_msgs.msg import VoxelGrid
+
+    from voxpose_core.bag import BagReader
+    from voxpose_ros import qos
+    from voxpose_ros.convert import stamp_ns
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
+    (tmp / "rig.yaml").write_text(BagReader(args.bag).rig_yaml())
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", str(150 + os.getpid() % 80)),
+               PYTHONUNBUFFERED="1", ROS_LOG_DIR=str(tmp / "log"))
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
+    joint_states, voxels, status = [], [], {}
+
+    def on_status(m):
+        s = json.loads(m.data)
+        status[s["node"]] = s
+
+    node, close = node_in_thread("bench_receiver")
+    node.create_subscription(JointState, "/joint_states",
+                             lambda m: joint_states.append((stamp_ns(m.header.stamp),
+                                                            time.time_ns())),
+                             qos.stream_qos(100))
+    node.create_subscription(VoxelGrid, "/voxels",
+                             lambda m: voxels.append(stamp_ns(m.header.stamp)),
+                             qos.stream_qos(100))
+    node.create_subscription(String, "/voxpose/status", on_status, qos.stream_qos(20))
+    procs = {
+        "carver": start_node("voxpose_ros.carver", {"rig_file": tmp / "rig.yaml",
+                                                    "summary_period": 0.0}, env, tmp, "carver"),
+        "estimator": start_node("voxpose_ros.estimator", {"queue_depth": args.queue_depth,
+                                                          "summary_period": 0.0},
+                                env, tmp, "estimator"),
+    }
+    end = time.monotonic() + 60
+    while not (node.count_publishers("/joint_states") and node.count_subscribers("/voxels") >= 2
+               and "estimator" in status):
+        if time.monotonic() > end or any(p.poll() is not None for p in procs.values()):
+            print(f"bench_pipeline_live: the nodes did not come up (logs in {tmp})")
+            for p in procs.values():
+                stop(p)
+            close()
+            return 1
+        time.sleep(0.05)
+    pub = subprocess.Popen([sys.executable, str(REPO / "bench" / "bench_carver_node.py"),
+                            "--publish", "--seconds", str(args.seconds), "--rate",
+                            str(args.rate), "--frames", str(args.frames), "--bag", str(args.bag)],
+                           env=env, stdout=subprocess.PIPE, text=True, cwd=tmp)
+    procs["publisher"] = pub
+    try:
+        ready = json.loads(pub.stdout.readline())
+        if "error" in ready:
+            print(ready["error"])
+            return 1
+        pids = {n: p.pid for n, p in procs.items()} | {"receiver": os.getpid()}
+        cpu0, wall0 = {n: cpu_seconds(pid) for n, pid in pids.items()}, time.monotonic()
+        result = json.loads(pub.stdout.readline())
+        cpu1 = {n: cpu_seconds(pid) for n, pid in pids.items() if n != "publisher"}
+        cpu1["publisher"] = cpu_seconds(pub.pid) if pub.poll() is None else cpu0["publisher"]
+        wall1 = time.monotonic()
+        pub.wait(timeout=30)
+        time.sleep(2.5)  # the backlog, the last status messages
+    finally:
+        for p in procs.values():
+            stop(p)
+        close()
+    sent, carved, out = result["sent"], len(voxels), len(joint_states)
+    c, e = status.get("carver", {}), status.get("estimator", {})
+    lat = np.array([(r - s) / 1e6 for s, r in joint_states])
+    t_first = joint_states[0][0] if joint_states else 0
+    steady = np.array([(r - s) / 1e6 for s, r in joint_states if s - t_first > args.warmup * 1e9])
+    print(f"bench_pipeline_live: {result['cameras']} cameras x 640x480 mono8 at {args.rate:g} Hz "
+          f"for {args.seconds:g} s through carver and estimator (queue_depth "
+          f"{args.queue_depth}); publisher overrun {result['overrun_s']} s")
+    print(f"  frames sent {sent}, carved {carved} (/voxels), estimated {out} (/joint_states): "
+          f"lost {sent - out} ({100 * (sent - out) / max(sent, 1):.1f} %): carver dropped "
+          f"{c.get('dropped')}, estimator skipped {e.get('skipped')} (overload, newest kept), "
+          f"bad {e.get('bad')}, wire {sent - carved - (c.get('dropped') or 0)} + "
+          f"{carved - (e.get('received') or 0)}")
+    print(f"  output rate {out / max(wall1 - wall0, 1e-9):.1f} JointStates/s")
+    if len(lat):
+        print(f"  latency capture -> /joint_states receipt: median {np.median(lat):.0f} ms, p99 "
+              f"{np.percentile(lat, 99):.0f} ms, max {lat.max():.0f} ms (all frames)")
+    if len(steady):
+        print(f"  after {args.warmup:g} s of warm-up: median {np.median(steady):.0f} ms, p99 "
+              f"{np.percentile(steady, 99):.0f} ms")
+    print(f"  estimator status: estimate {e.get('predict_ms')} ms, capture -> publish "
+          f"{e.get('latency_ms')} ms; carver: carve {c.get('carve_ms')} ms")
+    run = wall1 - wall0
+    print(f"  CPU over {run:.1f} s (user+sys / wall, 100 % = one core): " + ", ".join(
+        f"{n} {100 * (cpu1[n] - cpu0[n]) / run:.0f} %" for n in cpu0))
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("seconds", type=float, nargs="?", default=60.0)
+    ap.add_argument("--rate", type=float, default=30.0)
+    ap.add_argument("--frames", type=int, default=30, help="distinct frames, looped")
+    ap.add_argument("--queue-depth", type=int, default=1, help="the estimator's mailbox")
+    ap.add_argument("--warmup", type=float, default=3.0, help="seconds left out of the "
+                    "steady-state latency")
+    ap.add_argument("--bag", default=str(DEMO))
+    return bench(ap.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
