@@ -93,14 +93,18 @@ def input_frames(bag: Path):
 
 
 # ---------------------------------------------------------------------- the node processes
-def _child_setup():  # in the child, before exec
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:
-        pass
-    os.setpgrp()  # the terminal's Ctrl-C reaches the demo only; it stops the nodes in order
+# A node is started through this prologue instead of a preexec_fn (not safe while this process
+# runs threads, as the monitor does): it asks for SIGTERM when the demo dies (Linux parent-death
+# signal, kept across exec), gives up if the demo is already gone, then becomes the node.
+_CHILD_PROLOGUE = """import ctypes, os, sys
+try:
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, 15)  # PR_SET_PDEATHSIG, SIGTERM
+except Exception:
+    pass
+if os.getppid() != int(sys.argv[1]):
+    sys.exit(1)
+os.execvp(sys.argv[2], sys.argv[2:])
+"""
 
 
 class _Node:
@@ -121,10 +125,11 @@ class _Node:
         self.last_error = ""
 
     def start(self, env: dict) -> None:
-        self.proc = subprocess.Popen(self.command, env={**env, **self.env,
-                                                        "PYTHONUNBUFFERED": "1"},
+        cmd = [sys.executable, "-c", _CHILD_PROLOGUE, str(os.getpid()), *self.command]
+        # own session: the terminal's Ctrl-C reaches the demo only; it stops the nodes in order
+        self.proc = subprocess.Popen(cmd, env={**env, **self.env, "PYTHONUNBUFFERED": "1"},
                                      stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, preexec_fn=_child_setup)
+                                     stderr=subprocess.STDOUT, start_new_session=True)
         self._pump = threading.Thread(target=self._read, daemon=True)
         self._pump.start()
 
@@ -206,6 +211,10 @@ class _Monitor:
         except (ValueError, KeyError, TypeError):
             pass
 
+    def got_all(self, want: set) -> bool:
+        with self._lock:
+            return want <= self.stamps
+
     def pipeline_ready(self) -> bool:
         """Estimator and recorder listen on /voxels, the carver publishes it, the recorder and
         this monitor listen on /joint_states, which the estimator publishes."""
@@ -270,9 +279,9 @@ def run_pipeline(bag: Path, out: Path, model, stamps, topics, log) -> dict:
             t["ready"] = time.monotonic()
             nodes["player"].start(env)
             n_frames = len(want)
-            _wait(lambda: want <= monitor.stamps or nodes["player"].returncode() == 0,
+            _wait(lambda: monitor.got_all(want) or nodes["player"].returncode() == 0,
                   60.0 + n_frames / 5.0, nodes.values(), "the player to finish")
-            _wait(lambda: want <= monitor.stamps or (
+            _wait(lambda: monitor.got_all(want) or (
                 time.monotonic() - monitor.last_output > QUIET_SEC and monitor.pending() == 0),
                   60.0 + n_frames / 5.0, nodes.values(), "the last frames")
             t["done"] = time.monotonic()
