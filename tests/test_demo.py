@@ -82,6 +82,16 @@ def demo(args, tmp_path, env, timeout=120):
                             cwd=tmp_path)
 
 
+def test_private_localhost_domain_unless_chosen():
+    from voxpose_core.demo import demo_environment
+
+    env = demo_environment({})
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert 1 <= int(env["ROS_DOMAIN_ID"]) <= 100
+    chosen = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_DOMAIN_ID": "7"}
+    assert demo_environment(dict(chosen)) == chosen
+
+
 def test_demo_end_to_end(bag, tmp_path):
     from rosbags.highlevel import AnyReader
 
@@ -126,10 +136,13 @@ def test_demo_end_to_end(bag, tmp_path):
         np.testing.assert_allclose(angles[s], est.predict(grid)[0], rtol=0, atol=1e-6)
 
 
-def test_demo_missing_bag_one_line(tmp_path):
+@pytest.mark.parametrize("what", ["bag", "model"])
+def test_demo_missing_bag_or_model_one_line(what, bag, tmp_path):
     env, mark = marked_env(tmp_path)
-    missing = tmp_path / "nope.mcap"
-    p = demo(["--bag", str(missing), "--out", str(tmp_path / "o.mcap")], tmp_path, env)
+    missing = tmp_path / "nope"
+    args = ["--bag", str(missing)] if what == "bag" else ["--bag", str(bag), "--model",
+                                                           str(missing)]
+    p = demo(args + ["--out", str(tmp_path / "o.mcap")], tmp_path, env)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode != 0
     lines = stderr.strip().splitlines()
