@@ -10,7 +10,7 @@ nodes:
     module: voxpose_ros.player
     parameters:
       bag: bags/demo_09_12.mcap
-      rate: 0.4               # 12 frames/s: what one estimator keeps up with on a busy 2 cores
+      rate: 1.0               # real time: 30 frames/s (the estimator: ~25 ms a frame)
       wait_for_subscribers: 1 # the carver on every camera, the recorder on the ground truth
       wait_topics: ["/cameras/*/silhouette", "/ground_truth/*"]
       wait_timeout: 20.0

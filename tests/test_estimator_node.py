@@ -270,8 +270,9 @@ def test_overload_keeps_the_newest_and_counts_skipped(grids, offline, probe, tmp
     try:
         wait_ready(probe, est)
         probe.wait_for(lambda: pub.get_subscription_count() >= 1, what="the estimator on /voxels")
-        for s, g in grids:  # a burst: far faster than ~70 ms per frame
-            pub.publish(voxel_grid_to_msg(g, s))
+        msgs = [voxel_grid_to_msg(g, s) for s, g in grids]
+        for m in msgs:  # a burst: 20 grids in a few ms, a frame takes ~20 ms or more
+            pub.publish(m)
         last = grids[-1][0]
         js = probe.got[names.JOINT_STATES_TOPIC]
         probe.wait_for(lambda: js and stamp_of(js[-1]) == last, what="the newest grid")

@@ -46,6 +46,7 @@ from .errors import VoxposeError
 BAGS_DIR = Path(__file__).resolve().parent.parent / "bags"
 DEFAULT_BAG = BAGS_DIR / "demo_09_12.mcap"
 STARTUP_TIMEOUT = 60.0   # seconds for the nodes to come up on the graph
+WARMUP_SEC = 3.0         # latency also given without the frames of the first seconds
 QUIET_SEC = 3.0          # after the player: this long without output and nothing pending = done
 STATUS_TOPIC = "/voxpose/status"
 PIPELINE = ("carver", "estimator", "recorder")  # started before the player
@@ -335,6 +336,13 @@ def summarize(out: Path, stamps, gt_angles, gt_joints, timing: dict) -> list:
         p = np.percentile(lat, [50, 90, 99])
         lines.append(f"  latency, replay -> JointState received: median {p[0]:.0f} ms, p90 "
                      f"{p[1]:.0f} ms, p99 {p[2]:.0f} ms, max {lat.max():.0f} ms")
+        # The first carve builds the carver's lookup tables (~1 s); the frames behind it wait.
+        replay = np.array([gt_seen[s][0] for s in done if s in gt_seen])
+        steady = lat[replay - replay.min() > WARMUP_SEC * 1e9]
+        if len(steady):
+            q = np.percentile(steady, [50, 90, 99])
+            lines.append(f"    after the first {WARMUP_SEC:g} s (the carver's lookup tables): "
+                         f"median {q[0]:.0f} ms, p90 {q[1]:.0f} ms, p99 {q[2]:.0f} ms")
     est = np.stack([decode_joint_state(js[s][1], f"{out}: {names.JOINT_STATES_TOPIC}")
                     for s in done])
     est_j = {s: decode_points(joints[s][1], f"{out}: {names.JOINTS_TOPIC}", 14)

@@ -22,25 +22,33 @@ Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`
 estimate time, capture-to-publish latency of live stamps), like the carver's; every
 ``summary_period`` and at shutdown one log line.
 
+BLAS: the node runs OpenBLAS on one thread unless ``OPENBLAS_NUM_THREADS`` is set (it must be
+set before NumPy loads, so it is done on import): on two busy cores a frame took 17 ms with one
+thread and 53 ms with OpenBLAS's default thread pool.
+
 Parameters: ``model``, ``queue_depth``, ``reliability``, ``status_period``, ``summary_period``.
 See ``config/estimator.yaml``.
 """
 
 from __future__ import annotations
 
-import json
-import sys
-import threading
-import time
-from collections import deque
+import os
 
-from rclpy.node import Node
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads (module docstring)
 
-from voxpose_core import names
-from voxpose_core.pipeline import DEFAULT_MODEL, PoseEstimator
+import json  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from collections import deque  # noqa: E402
 
-from . import convert, qos, runtime
-from .carver import STATUS_TOPIC, _Window
+from rclpy.node import Node  # noqa: E402
+
+from voxpose_core import names  # noqa: E402
+from voxpose_core.pipeline import DEFAULT_MODEL, PoseEstimator  # noqa: E402
+
+from . import convert, qos, runtime  # noqa: E402
+from .carver import STATUS_TOPIC, _Window  # noqa: E402
 
 VOXEL_GRID_TYPE = "voxpose_msgs/msg/VoxelGrid"
 
