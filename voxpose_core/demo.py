@@ -324,7 +324,8 @@ def summarize(out: Path, stamps, gt_angles, gt_joints, timing: dict) -> list:
     lines = [f"  frames: {len(stamps)} in, {len(voxels)} carved (/voxels), {len(js)} "
              f"estimated (/joint_states) -> {out}"]
     if not done:
-        raise VoxposeError(f"no /joint_states came out of the pipeline (see {out.with_suffix('.log')})")
+        raise VoxposeError(f"no /joint_states came out of the pipeline (see "
+                           f"{out.with_suffix('.log')})")
     logs = np.array([js[s][0] for s in done], dtype=np.int64)
     lat = np.array([js[s][0] - gt_seen[s][0] for s in done if s in gt_seen]) / 1e6
     span = (logs.max() - min(gt_seen[s][0] for s in done if s in gt_seen)) / 1e9 \
@@ -381,7 +382,7 @@ def run_demo(args) -> int:
     bag = Path(args.bag) if args.bag else default_bag()
     out = Path(args.out).resolve()
     model = getattr(args, "model", None)
-    stamps, gt_angles, gt_joints, topics = input_frames(bag)  # one line for a missing or damaged bag
+    stamps, gt_angles, gt_joints, topics = input_frames(bag)  # a missing/damaged bag: one line
     if len(stamps) == 0:
         raise VoxposeError(f"{bag}: no frames")
     PoseEstimator.load(model)  # one line for a missing or damaged model, before any node runs
