@@ -2,7 +2,8 @@
 #   voxpose launch [--config this.yaml]
 # Relative paths are relative to the directory voxpose launch runs in.
 stop_timeout: 10.0            # seconds each node gets to exit after SIGINT, then SIGKILL
-env: {}                       # for every node (FASTDDS_DEFAULT_PROFILES_FILE is set for you)
+env:                          # for every node (FASTDDS_DEFAULT_PROFILES_FILE is set for you)
+  OPENBLAS_NUM_THREADS: "1"   # on 2 cores a BLAS thread pool per node is 3x slower
 nodes:
   # Replays a bag: silhouettes, camera info, ground truth, and the rig on the latched /rig.
   - name: player
