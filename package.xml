@@ -14,6 +14,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
+  <depend>diagnostic_msgs</depend>
   <exec_depend>voxpose_msgs</exec_depend>  <!-- msgs_schema/, built by colcon first -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

@@ -17,12 +17,13 @@ sees nothing (a voxel needs k cameras' silhouettes); with fewer it is dropped an
 camera that comes back is simply in the next frames again.
 
 Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (per-camera
-rates, counts, carve time and capture-to-publish latency; no diagnostic_msgs needed); every
+rates, counts, carve time and capture-to-publish latency); every
 ``summary_period`` and at shutdown one log line with the counts. Status keys: ``node``,
 ``uptime_s``, ``rig``, ``carved``, ``partial`` (k of n), ``dropped``, ``pending``,
 ``carve_ms`` and ``latency_ms`` (``median``, ``p99``, ``last``; latency only for live stamps),
 ``cameras``: name -> ``rate_hz``, ``received``, ``bad``, ``missing``, ``late``, ``repeated``,
-``backwards``.
+``backwards``. The same, as ``diagnostic_msgs/msg/DiagnosticArray``, on ``/diagnostics``
+(:mod:`voxpose_ros.diagnostics`: a status per camera and one for the carver).
 
 Topics of cameras that are not in the rig, or that carry another type, are reported once; a
 camera missing from ``stale_frames`` frames in a row is reported, and its return.
@@ -44,7 +45,7 @@ from voxpose_core.errors import VoxposeError
 from voxpose_core.rig import capture_volume, load_rig, rig_from_yaml_text
 from voxpose_core.sync import StampSynchronizer
 
-from . import convert, qos, runtime
+from . import convert, diagnostics, qos, runtime
 
 STATUS_TOPIC = "/voxpose/status"
 IMAGE_TYPE = "sensor_msgs/msg/Image"
@@ -106,6 +107,7 @@ class Carver(Node):
             "voxpose_msgs/msg/VoxelGrid"), names.VOXELS_TOPIC, qos.stream_qos(10))
         self._string = runtime.message_class(qos.RIG_TYPE)
         self._status = self.create_publisher(self._string, STATUS_TOPIC, qos.stream_qos(10))
+        self._diagnostics, self._last_stats = diagnostics.publisher(self), None
         self.rig = self._sync = self._carver = None
         self._subs, self._reported = {}, set()
         self.carved = 0
@@ -300,7 +302,14 @@ class Carver(Node):
         return out
 
     def _publish_status(self) -> None:
-        self._status.publish(self._string(data=json.dumps(self.stats(), sort_keys=True)))
+        s = self.stats()
+        self._status.publish(self._string(data=json.dumps(s, sort_keys=True)))
+        ready = self.rig is not None
+        self._diagnostics.publish(diagnostics.array(self, diagnostics.carver_statuses(
+            s, self._last_stats, stale=self._stale if ready else (),
+            min_views=self._sync.min_cameras if ready else None,
+            stale_frames=self.params["stale_frames"])))
+        self._last_stats = s
 
     def summary_line(self) -> str:
         s = self.stats()

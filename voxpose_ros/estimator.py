@@ -19,7 +19,8 @@ non-positive ``voxel_size``, an empty grid) is logged naming the topic and the f
 code 2 (``runtime.run_node``).
 
 Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (counts,
-estimate time, capture-to-publish latency of live stamps), like the carver's; every
+estimate time, capture-to-publish latency of live stamps), like the carver's, and the same with
+the model in use as ``diagnostic_msgs/msg/DiagnosticArray`` on ``/diagnostics``; every
 ``summary_period`` and at shutdown one log line.
 
 BLAS: the node runs OpenBLAS on one thread unless ``OPENBLAS_NUM_THREADS`` is set (it must be
@@ -47,7 +48,7 @@ from rclpy.node import Node  # noqa: E402
 from voxpose_core import names  # noqa: E402
 from voxpose_core.pipeline import DEFAULT_MODEL, PoseEstimator  # noqa: E402
 
-from . import convert, qos, runtime  # noqa: E402
+from . import convert, diagnostics, qos, runtime  # noqa: E402
 from .carver import STATUS_TOPIC, _Window  # noqa: E402
 
 VOXEL_GRID_TYPE = "voxpose_msgs/msg/VoxelGrid"
@@ -90,6 +91,8 @@ class Estimator(Node):
             "geometry_msgs/msg/PoseArray"), names.JOINTS_TOPIC, qos.stream_qos(10))
         self._string = runtime.message_class(qos.RIG_TYPE)
         self._status = self.create_publisher(self._string, STATUS_TOPIC, qos.stream_qos(10))
+        self._diagnostics, self._last_stats = diagnostics.publisher(self), None
+        self._model_info = diagnostics.model_info(self._est, self.model_path)
         self.received = self.published = self.skipped = self.bad = 0
         self._mailbox = deque()
         self._cv = threading.Condition()
@@ -178,7 +181,11 @@ class Estimator(Node):
                 "latency_ms": self._latency_ms.summary()}
 
     def _publish_status(self) -> None:
-        self._status.publish(self._string(data=json.dumps(self.stats(), sort_keys=True)))
+        s = self.stats()
+        self._status.publish(self._string(data=json.dumps(s, sort_keys=True)))
+        self._diagnostics.publish(diagnostics.array(self, [diagnostics.estimator_status(
+            s, self._model_info, self._last_stats)]))
+        self._last_stats = s
 
     def summary_line(self) -> str:
         s = self.stats()
