@@ -270,3 +270,24 @@ def test_sparse_e_steps_keep_full_pass_likelihood_monotone():
     # and the sparse variant ends where exact EM ends
     assert sparse.lower_bound_ == pytest.approx(exact.lower_bound_, abs=2e-3)
     assert sparse.lower_bound_ == pytest.approx(sparse.score(X), rel=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_fast_feature_path_equals_the_reference(dtype):
+    """transform_set[s] (one fused pass) equals eq. 5 through predict_proba to round-off."""
+    X, _, _ = _mixture(seed=12, n=3000, sep=4.0)
+    m = MPPCA(n_components=3, n_latent=2, random_state=0, dtype=dtype).fit(X)
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 9, size=len(X))
+    fast = m.transform_sets(X, frames)
+    ref = m.transform_sets(X, frames, method="reference")
+    assert np.abs(fast - ref).max() < 1e-12
+    for f in (0, 4):
+        x = X[frames == f]
+        assert np.abs(m.transform_set(x) - m.transform_set(x, method="reference")).max() < 1e-12
+        assert np.abs(m.transform_set(x) - m.predict_proba(x).mean(0)).max() < 1e-12
+    # far outliers: log joints thousands below the row maximum give exact zeros
+    far = X[:5] + 1e3
+    assert np.abs(m.transform_set(far) - m.transform_set(far, method="reference")).max() < 1e-12
+    with pytest.raises(ValueError, match="method"):
+        m.transform_set(X[:3], method="slow")

@@ -138,3 +138,33 @@ def test_config_refuses_unknown_parameters():
         EstimatorConfig.from_dict({"n_clusterz": 3})
     with pytest.raises(VoxposeError, match="features"):
         EstimatorConfig.from_dict({"features": "deep"})
+
+
+def test_fast_paths_equal_the_reference_on_the_bundled_model(bags):
+    """Single-frame predict (fast 3DSC, fused eq. 5, cached FK) equals the reference paths."""
+    from voxpose_core.carve import carve_bag
+
+    est = PoseEstimator.load()  # voxpose_core/data/models/default.npz
+    grids = carve_bag(str(bags["t"]))["grids"]
+    for g in grids[::3]:
+        fast, ref = est.describer(g), est.describer(g, method="reference")
+        np.testing.assert_allclose(fast.descriptors, ref.descriptors, rtol=1e-9, atol=0)
+        np.testing.assert_allclose(fast.centroid, ref.centroid, rtol=0, atol=1e-12)
+        x = est.features_.transform_set(fast.descriptors)
+        x_ref = est.features_.transform_sets(ref.descriptors, np.zeros(len(ref.descriptors), int),
+                                             n_frames=1, method="reference")[0]
+        np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-6)
+        a, j = est.predict(g)
+        a_ref, j_ref = est.predict(g, method="reference")
+        np.testing.assert_allclose(a, a_ref, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(j, j_ref, rtol=0, atol=1e-6)
+        a_batch, j_batch = est.predict_observations([ref])
+        np.testing.assert_allclose(a, a_batch[0], rtol=0, atol=1e-6)
+    # batch FK with heights that group (within 1e-6 m) and that do not
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(-2.5, 2.5, size=(40, 42))
+    root = rng.normal(size=(40, 3))
+    heights = 1.7 + rng.choice([0.0, 4e-7, 3e-6, 0.05], size=40)
+    np.testing.assert_allclose(est.joint_positions(angles, root, heights),
+                               est.joint_positions(angles, root, heights, method="reference"),
+                               rtol=0, atol=1e-9)

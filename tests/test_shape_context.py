@@ -178,3 +178,23 @@ def test_any_point_set_votes_once_per_support_voxel(pts, centre, shift, soft):
     assert (d / w).sum() == pytest.approx(((rho >= 2) & (rho <= 20)).sum(), abs=1e-9)
     assert np.all(d >= 0)
     assert np.allclose(sc.describe(s + shift, b + shift, L, H), d)
+
+
+@pytest.mark.parametrize("soft", [True, False])
+@pytest.mark.parametrize("seed", [0, 3])
+def test_fast_describe_equals_the_sparse_reference(soft, seed):
+    """method="fast" (the sparse kernel without its sizing pass) is the reference bit for bit."""
+    sc = ShapeContext3D(soft=soft)
+    for s in (_random_blob(seed), _ellipsoid_surface(shift=(5, -3, 40))):
+        for b in (s[::7], s[:1], s[::3] + 1):  # basis voxels on and off the surface
+            fast = sc.describe(s, b, L, H)
+            ref = sc.describe(s, b, L, H, method="sparse")
+            assert fast.shape == ref.shape == (len(b), 200)
+            assert np.array_equal(fast, ref)
+    # empty surface, and a different resolution (another table and embedding)
+    assert np.array_equal(sc.describe(np.zeros((0, 3), int), s[:4], L, H),
+                          sc.describe(np.zeros((0, 3), int), s[:4], L, H, method="sparse"))
+    assert np.array_equal(sc.describe(s, s[::5], L / 1.5, H),
+                          sc.describe(s, s[::5], L / 1.5, H, method="sparse"))
+    with pytest.raises(ValueError, match="method"):
+        sc.describe(s, s[:3], L, H, method="dense")

@@ -99,3 +99,49 @@ def test_basis_is_a_subset_one_per_cell(seed, S, n):
     as_set = {tuple(r) for r in idx.tolist()}
     assert all(tuple(r) in as_set for r in B.tolist())
     assert np.array_equal(B, basis_voxels(idx[::-1], n=n))
+
+
+def _basis_by_sorting(idx, n):
+    """The sort-based down-sampling that basis_voxels replaced (np.unique, 5-key lexsort)."""
+    from voxpose_core.surface import basis_cell_size
+
+    idx = np.asarray(idx)
+    if len(idx) == 0:
+        return idx.copy()
+    cell = basis_cell_size(idx, n)
+    c = np.floor((idx - idx.min(axis=0)) / cell).astype(np.int64)
+    dims = c.max(axis=0) + 1
+    keys = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    pts = idx.astype(np.float64)
+    centroid = np.stack([np.bincount(inverse, pts[:, a]) for a in range(3)], axis=1)
+    centroid /= counts[:, None]
+    d2 = np.sum((pts - centroid[inverse]) ** 2, axis=1)
+    order = np.lexsort((idx[:, 2], idx[:, 1], idx[:, 0], d2, inverse))
+    first = np.r_[True, inverse[order][1:] != inverse[order][:-1]]
+    return idx[order[first]]
+
+
+def test_dense_key_counting_equals_sorting():
+    """basis_voxels and count_cells count cells without sorting: same picks, same counts."""
+    from voxpose_core.surface import count_cells, occupied_box
+
+    rng = np.random.default_rng(5)
+    for occ in (body_occupancy(), ellipsoid_occupancy()):
+        s = surface_voxels(occ)
+        for n in (50, 200, 400):
+            assert np.array_equal(basis_voxels(s, n), _basis_by_sorting(s, n))
+        for cell in (1.0, 2.5, 3.7, 9.0):
+            c = np.floor((s - s.min(0)) / cell).astype(np.int64)
+            assert count_cells(s, cell) == len(np.unique(c, axis=0))
+        box = occupied_box(occ)
+        hit = np.argwhere(occ)
+        assert box == tuple(slice(int(a), int(b) + 1) for a, b in zip(hit.min(0), hit.max(0)))
+        assert np.array_equal(surface_voxels(occ, box=box), s)
+    for _ in range(30):  # scattered points, shuffled
+        pts = np.unique(rng.integers(-60, 60, size=(int(rng.integers(1, 2000)), 3)), axis=0)
+        pts = pts[rng.permutation(len(pts))]
+        n = int(rng.integers(1, 300))
+        assert np.array_equal(basis_voxels(pts, n), _basis_by_sorting(pts, n))
+    assert occupied_box(np.zeros((3, 4, 5), dtype=bool)) is None

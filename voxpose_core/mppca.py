@@ -72,6 +72,10 @@ _N_WORST = 16
 _ACTIVE_EPS = 1e-8
 
 
+# Feature path (transform_set[s]): shifted log joints below this give a responsibility of 0.
+_LOG_TINY = -700.0
+
+
 class ConvergenceWarning(UserWarning):
     """EM stopped at ``max_iter`` before the relative change of the log-likelihood fell below ``tol``."""
 
@@ -766,27 +770,98 @@ class MPPCA(_BaseMixtureEM):
         """Most responsible component of every row, shape (n,)."""
         return np.argmax(self.predict_proba(X), axis=1)
 
-    def transform_set(self, descriptor_set: np.ndarray) -> np.ndarray:
+    def _inference_constants(self):
+        """Per-component constants of the feature path, cached until the parameters change."""
+        c = getattr(self, "_feature_cache", None)
+        if c is None or c[0] is not self._V_aug:
+            d = self.means_.shape[1]
+            K, q = self.loadings_.shape[0], self.loadings_.shape[2]
+            with np.errstate(divide="ignore"):
+                const = self._log_weights - 0.5 * (d * _LOG_2PI + self._log_det)
+            # the columns of V_aug latent-major (column j K + k is column k q + j), in V_aug's
+            # own memory layout: the product then gives the same numbers, (n, q, K)-ordered
+            perm = np.arange(K * q).reshape(K, q).T.ravel()
+            V_lat = self._V_aug[:, perm]
+            V_lat = np.asfortranarray(V_lat) if self._V_aug.flags.f_contiguous else V_lat
+            c = (self._V_aug, V_lat, np.ascontiguousarray(self._means_c.T),
+                 np.einsum("kd,kd->k", self._means_c, self._means_c), const,
+                 0.5 / self.noise_variance_)
+            self._feature_cache = c
+        return c
+
+    def _block_exp(self, X: np.ndarray):
+        """``exp(log pi_k p(x_n | k) - max_k)`` of a block of rows and the row sums.
+
+        The responsibilities of :meth:`predict_proba` are ``ex / total[:, None]``. The projection
+        product is the one :func:`_log_prob_and_projections` forms (same operands and dtype, its
+        columns permuted to latent-major order, so the same float32 values: the float32 error of
+        the projections is ~1e-7 of the features, so it must not change); the rest is float64
+        in place on (n, K) arrays.
+        """
+        _, V_lat, means_t, means_sq, const, half_prec = self._inference_constants()
+        n, d = X.shape
+        K, q = len(const), self.loadings_.shape[2]
+        Xb = X - self._shift
+        Xa = np.empty((n, d + 1), dtype=V_lat.dtype)
+        Xa[:, :d], Xa[:, d] = Xb, 1.0
+        z = (Xa @ V_lat).reshape(n, q, K)  # one BLAS product for all components
+        z2 = np.square(z[:, 0], dtype=np.float64)  # |z|^2 in float64, latent by latent
+        for j in range(1, q):
+            zj = z[:, j].astype(np.float64)
+            zj *= zj
+            z2 += zj
+        r = Xb @ means_t  # -> |x - mu|^2 - |V^T (x - mu)|^2 (Woodbury), then the log joint
+        r *= -2.0
+        r += np.einsum("nd,nd->n", Xb, Xb)[:, None]
+        r += means_sq
+        r -= z2
+        np.maximum(r, 0.0, out=r)
+        r *= half_prec
+        np.subtract(const, r, out=r)
+        top = r.max(axis=1, keepdims=True)  # log-sum-exp shift by the row maximum
+        top[~np.isfinite(top)] = 0.0
+        r -= top
+        # exp is ~100 times slower where it underflows to subnormals (x < -708); those terms,
+        # below 1e-304 of the row's largest, are zero here (the reference keeps them).
+        tiny = r < _LOG_TINY
+        np.maximum(r, _LOG_TINY, out=r)
+        np.exp(r, out=r)
+        np.putmask(r, tiny, 0.0)
+        return r, r.sum(axis=1)
+
+    def transform_set(self, descriptor_set: np.ndarray, method: str = "fast") -> np.ndarray:
         """Feature vector of one frame, eq. 5: the mean responsibility over its descriptors.
 
         Parameters
         ----------
         descriptor_set : ndarray of shape (n_sc, d)
+        method : {"fast", "reference"}
+            ``"reference"`` averages :meth:`predict_proba`; ``"fast"`` (:meth:`_block_exp`)
+            forms the same float32 projections and differs by float64 round-off only.
 
         Returns
         -------
         ndarray of shape (K,)
             Sums to one (all zeros for an empty set).
         """
+        _check_method(method)
         self._check_fitted()
         d = self.means_.shape[1]
         descriptor_set = np.asarray(descriptor_set, dtype=np.float64).reshape(-1, d)
         if len(descriptor_set) == 0:
             return np.zeros(len(self.weights_))
-        return self.predict_proba(descriptor_set).mean(axis=0)  # eq. 5
+        if method == "reference":
+            return self.predict_proba(descriptor_set).mean(axis=0)  # eq. 5
+        X = self._validate_data(descriptor_set)
+        starts, rows = self._blocks(len(X))
+        out = np.zeros(len(self.weights_))
+        for a in starts:
+            ex, total = self._block_exp(X[a:a + rows])
+            out += (1.0 / total) @ ex  # sum of the responsibilities of the block's rows
+        return out / len(X)  # eq. 5
 
     def transform_sets(self, descriptors: np.ndarray, frame_index: np.ndarray,
-                       n_frames: int | None = None) -> np.ndarray:
+                       n_frames: int | None = None, method: str = "fast") -> np.ndarray:
         """Feature vectors (eq. 5) of many frames at once.
 
         Parameters
@@ -797,17 +872,32 @@ class MPPCA(_BaseMixtureEM):
             Frame of each descriptor, in ``[0, n_frames)``.
         n_frames : int, optional
             Default ``frame_index.max() + 1``.
+        method : {"fast", "reference"}
+            As for :meth:`transform_set`.
 
         Returns
         -------
         ndarray of shape (n_frames, K)
             Rows sum to one (zeros for a frame without descriptors).
         """
+        _check_method(method)
         X = self._validate_data(descriptors)
         frame_index, n_frames = check_frame_index(frame_index, len(X), n_frames)
         # block by block, so that the (n, K) responsibilities of a whole sequence never coexist
         out = np.zeros((n_frames, len(self.weights_)))
-        for a, (resp, _) in self._resp_blocks(X, with_start=True):
-            out += frame_sums(resp, frame_index[a:a + len(resp)], n_frames)
+        if method == "reference":
+            for a, (resp, _) in self._resp_blocks(X, with_start=True):
+                out += frame_sums(resp, frame_index[a:a + len(resp)], n_frames)
+        else:
+            starts, rows = self._blocks(len(X))
+            for a in starts:
+                ex, total = self._block_exp(X[a:a + rows])
+                ex /= total[:, None]
+                out += frame_sums(ex, frame_index[a:a + len(ex)], n_frames)
         counts = np.bincount(frame_index, minlength=n_frames)
         return out / np.maximum(counts, 1)[:, None]  # eq. 5 per frame
+
+
+def _check_method(method):
+    if method not in ("fast", "reference"):
+        raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")

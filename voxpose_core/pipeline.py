@@ -103,16 +103,26 @@ class Describer:
                                  r_min_factor=config.r_min_factor, n_r=config.n_r,
                                  n_e=config.n_e, n_a=config.n_a, soft=config.soft)
 
-    def __call__(self, grid) -> FrameObservation:
-        from .surface import basis_voxels, surface_voxels
+    def __call__(self, grid, method: str = "fast") -> FrameObservation:
+        """``method="reference"`` runs the slow reference paths (sparse 3DSC product, the
+        centroid over the whole grid); ``"fast"`` gives the same observation to round-off."""
+        from .surface import basis_voxels, occupied_box, surface_voxels
 
-        if grid.count == 0:
+        occ = grid.occupancy
+        # the occupied box serves the surface and the centroid: the grid is mostly empty
+        box = occupied_box(occ)
+        if box is None:
             raise VoxposeError("empty voxel grid: nothing was carved")
-        surf = surface_voxels(grid.occupancy)
+        surf = surface_voxels(occ, box=box)
         basis = basis_voxels(surf, n=self.config.n_basis)
         h = self.config.divisions * grid.voxel_size
+        if method == "reference":
+            desc = self.sc.describe(surf, basis, grid.voxel_size, h, method="sparse")
+            return FrameObservation(desc, grid.occupied_points().mean(axis=0), h)
         desc = self.sc.describe(surf, basis, grid.voxel_size, h)
-        return FrameObservation(desc, grid.occupied_points().mean(axis=0), h)
+        # the occupied voxels in the same (C) order as grid.occupied_points(): the same mean
+        ijk = np.argwhere(occ[box]) + np.array([b.start for b in box])
+        return FrameObservation(desc, grid.index_to_world(ijk).mean(axis=0), h)
 
 
 # ----------------------------------------------------------------------------- estimator
@@ -258,13 +268,50 @@ class PoseEstimator:
         joints = self.joint_positions(angles, root, h * self.height_ratio_)
         return angles, joints
 
-    def predict(self, grid):
-        """One grid -> angles (42,), joints (14, 3)."""
-        a, j = self.predict_observations([self.describer(grid)])
+    def predict(self, grid, method: str = "fast"):
+        """One grid -> angles (42,), joints (14, 3).
+
+        ``method="reference"`` takes the batch path of :meth:`predict_observations` with every
+        stage's reference implementation; the default single-frame path gives the same result
+        to round-off (tests/test_pipeline.py).
+        """
+        if method == "reference":
+            self._check_fitted()
+            obs = [self.describer(grid, method="reference")]
+            desc, idx = _stack(obs)
+            from .mppca import MPPCA
+
+            ref = {"method": "reference"} if isinstance(self.features_, MPPCA) else {}
+            X = self.features_.transform_sets(desc, idx, n_frames=1, **ref)
+            Y = self.regressor_.predict(X)
+            M = self.pose_pca_.n_components_
+            angles = self.pose_pca_.inverse_transform(Y[:, :M])
+            h = np.array([obs[0].height])
+            root = obs[0].centroid + Y[:, M:M + 3] * h[:, None]
+            joints = self.joint_positions(angles, root, h * self.height_ratio_, method="reference")
+            return angles[0], joints[0]
+        self._check_fitted()
+        obs = self.describer(grid)
+        x = self.features_.transform_set(obs.descriptors)[None]  # eq. 5, one frame
+        a, j = self._decode(self.regressor_.predict(x), [obs])
         return a[0], j[0]
 
-    def joint_positions(self, angles, root, heights):
-        """FK of the template skeleton scaled to each frame's height: (N, 14, 3)."""
+    def joint_positions(self, angles, root, heights, method: str = "fast"):
+        """FK of the template skeleton scaled to each frame's height: (N, 14, 3).
+
+        ``method="fast"`` chains only the joints above the 14 outputs with constants cached
+        from the template (:class:`_JointChain`); ``"reference"`` builds the full BVH motion
+        (:func:`motion.from_angles`). Both scale a frame by the same height: frames whose
+        heights agree to 1e-6 m share one (the reference groups them that way).
+        """
+        angles = np.atleast_2d(np.asarray(angles, dtype=np.float64))
+        root = np.atleast_2d(np.asarray(root, dtype=np.float64))
+        heights = np.atleast_1d(np.asarray(heights, dtype=np.float64))
+        if method == "fast":
+            chain = getattr(self, "_chain", None)
+            if chain is None:
+                chain = self._chain = _JointChain(self.template())
+            return chain.positions(angles, root, _grouped_heights(heights))
         from .motion import from_angles
 
         out = np.empty((len(angles), 14, 3))
@@ -358,6 +405,111 @@ def _stack(observations):
     desc = np.concatenate([o.descriptors for o in observations])
     idx = np.repeat(np.arange(len(observations)), [len(o.descriptors) for o in observations])
     return desc, idx
+
+
+def _grouped_heights(heights: np.ndarray) -> np.ndarray:
+    """The height each frame is scaled by in the reference FK loop of ``joint_positions``.
+
+    It visits the heights rounded to 1e-6 m in increasing order and gives each the frames
+    ``np.isclose`` to it, so a frame takes the last such value (nearly always its own, rounded).
+    """
+    uniq = np.unique(np.round(heights, 6))
+    if len(uniq) == 1:
+        return np.full(len(heights), uniq[0])
+    out = np.round(heights, 6)
+    for hv in uniq:
+        out[np.isclose(heights, hv, atol=1e-6)] = hv
+    return out
+
+
+class _JointChain:
+    """Forward kinematics of the 14 contract joints, with the template's constants cached.
+
+    The result is that of ``motion.from_angles(...).joint_positions()``: the joints above the
+    outputs are chained in BVH axes from the torso rotation (heading, pitch, roll) and the X, Y,
+    Z rotations of the 13 other contract joints in each joint's channel order, every other
+    joint's rotation being the identity (its channels are zero), then scaled to the height.
+    The reference's round trips (torso matrix -> Euler channels -> matrix, radians -> degrees
+    -> radians) are skipped: they cost round-off only.
+    """
+
+    def __init__(self, skeleton):
+        from .kinematics import _AXIS
+        from .motion import CANONICAL_JOINT_MAP, JOINT_NAMES, canonical_height
+
+        self.unit = float(canonical_height(skeleton))
+        parents = np.asarray(skeleton.parents)
+        self.outputs = [skeleton.index(CANONICAL_JOINT_MAP[j]) for j in JOINT_NAMES]
+        needed = set()
+        for j in self.outputs:
+            while j >= 0 and j not in needed:
+                needed.add(j)
+                j = int(parents[j])
+        self.order = sorted(needed)  # parents come before children in a BVH hierarchy
+        has_child = {int(parents[j]) for j in self.order}
+        angle_of = {skeleton.index(CANONICAL_JOINT_MAP[n]): i for i, n in enumerate(JOINT_NAMES)}
+        self.root = self.order[0]
+        if parents[self.root] >= 0:
+            raise ValueError("the template's outputs do not hang from its root")
+        # Rotating joints: those with a child in the chain and contract angles (not the torso).
+        self.rotating, cols, axes = [], [], []
+        for j in self.order:
+            i = angle_of.get(j)
+            if j == self.root or j not in has_child or i is None:
+                continue
+            _, order = skeleton.rotation_columns(j)
+            if sorted(order) != ["X", "Y", "Z"]:
+                raise ValueError(f"joint {skeleton.names[j]} lacks X, Y, Z rotation channels")
+            self.rotating.append(j)
+            cols.append([3 * i + "XYZ".index(a) for a in order])
+            axes.append([_AXIS[a] for a in order])
+        self.angle_cols = np.array(cols, dtype=int).reshape(-1, 3)
+        self.axes = np.array(axes, dtype=int).reshape(-1, 3)
+        self.offsets = np.asarray(skeleton.offsets, dtype=np.float64)
+        self.parents = parents
+        _, pax = skeleton.position_columns(self.root)
+        self.root_axes = [_AXIS[a] for a in pax]  # the root channels set these translations
+
+    def _local(self, angles):
+        """(F, R, 3, 3) local rotations of the rotating joints (``kinematics.euler_to_matrix``)."""
+        F, n = len(angles), len(self.rotating)
+        a = angles[:, self.angle_cols]  # (F, R, 3) in channel order
+        c, s = np.cos(a), np.sin(a)
+        R = None
+        for k in range(3):  # R = R_order[0](a0) R_order[1](a1) R_order[2](a2)
+            Rk = np.zeros((F, n, 9))
+            i = self.axes[:, k]
+            j, l = (i + 1) % 3, (i + 2) % 3
+            r = np.arange(n)
+            Rk[:, r, 4 * i] = 1.0
+            Rk[:, r, 4 * j] = c[:, :, k]
+            Rk[:, r, 4 * l] = c[:, :, k]
+            Rk[:, r, 3 * j + l] = -s[:, :, k]
+            Rk[:, r, 3 * l + j] = s[:, :, k]
+            Rk = Rk.reshape(F, n, 3, 3)
+            R = Rk if R is None else R @ Rk
+        return R
+
+    def positions(self, angles, root, heights):
+        from .kinematics import heading_pitch_roll_to_matrix
+        from .motion import bvh_to_world_points, world_to_bvh_points
+
+        F = len(angles)
+        scale = heights / self.unit
+        t = world_to_bvh_points(root) / scale[:, None]
+        local = dict(zip(self.rotating, np.moveaxis(self._local(angles), 1, 0)))
+        pos, rot = {}, {}
+        r0 = self.root
+        root_t = np.broadcast_to(self.offsets[r0], (F, 3)).copy()
+        root_t[:, self.root_axes] = t[:, self.root_axes]
+        pos[r0] = root_t
+        rot[r0] = heading_pitch_roll_to_matrix(angles[:, 0:3])
+        for j in self.order[1:]:
+            p = int(self.parents[j])
+            pos[j] = pos[p] + rot[p] @ self.offsets[j]
+            rot[j] = rot[p] @ local[j] if j in local else rot[p]
+        out = np.stack([pos[j] for j in self.outputs], axis=1)  # (F, 14, 3) BVH axes
+        return bvh_to_world_points(out) * scale[:, None, None]
 
 
 def _cap(indices, n, rng):

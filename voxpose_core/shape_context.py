@@ -47,6 +47,15 @@ Lookup table
     indexing as one sparse matrix product: a (B, n_rows) matrix of voxel-offset incidences
     (rows of a cube of offsets that holds every basis-surface pair) times the (n_rows, n_bins)
     table; no Python loop over voxels.
+
+Speed
+    ``describe(method="fast")`` (the default) runs the same product through SciPy's compiled
+    CSR x CSR kernel straight into a preallocated (B, n_bins) output: the public ``@`` first
+    runs a separate counting pass over every (incidence, table entry) pair to size its output,
+    which is half of the cost and is not needed when the output is known to be at most dense.
+    The kernel, its inputs and so its order of summation are those of ``method="sparse"``
+    (``(incidences @ lookup).toarray()``, kept as the reference), so the two agree bit for bit;
+    if that kernel is unavailable the reference path runs.
 """
 
 from __future__ import annotations
@@ -56,6 +65,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+
+try:  # the compiled kernel behind ``csr @ csr`` (SciPy >= 0.14 keeps it in _sparsetools)
+    from scipy.sparse._sparsetools import csr_matmat as _csr_matmat
+except ImportError:  # pragma: no cover - another SciPy layout: the reference product serves
+    _csr_matmat = None
 
 __all__ = [
     "ShapeContext3D", "OffsetTable", "offset_table", "shell_radii", "bin_volumes",
@@ -241,6 +255,29 @@ def offset_table(r_max_vox: float, r_min_vox: float = 2.0, n_r: int = 4, n_e: in
                        radii=shell_radii(r_min_vox, r_max_vox, n_r))
 
 
+def _incidence_arrays(surface_idx: np.ndarray, basis_idx: np.ndarray, table: OffsetTable):
+    """CSR arrays of :func:`incidence_matrix` (without the all-ones data) and the lookup."""
+    s = np.asarray(surface_idx, dtype=np.int64).reshape(-1, 3)
+    b = np.asarray(basis_idx, dtype=np.int64).reshape(-1, 3)
+    both = np.concatenate([s, b]) if len(s) and len(b) else np.zeros((1, 3), np.int64)
+    lo = both.min(axis=0)
+    extent = both.max(axis=0) - lo
+    # Rounded up to a multiple of 16 so that the frames of a sequence share a few cached
+    # embeddings (building one costs a pass over all its rows).
+    half = tuple(int(max(table.reach, -(-e // 16) * 16)) for e in extent)
+    lookup = table.embedded(half)
+    sides = np.array(half) * 2 + 1
+    # row(s - b) = L(s - lo) - L(b - lo) + L(half): one subtraction per pair, no clipping.
+    ls = _linear(s - lo, sides)
+    lb = _linear(b - lo, sides) - _linear(np.array(half), sides)
+    n_b, n_s = len(b), len(s)
+    # int32 indices when they fit, as scipy would otherwise copy them down to int32 itself
+    idx_t = np.int32 if max(lookup.shape[0], n_b * n_s) < 2 ** 31 - 1 else np.int64
+    rows = (ls.astype(idx_t)[None, :] - lb.astype(idx_t)[:, None]).ravel()
+    indptr = np.arange(n_b + 1, dtype=idx_t) * idx_t(n_s)
+    return indptr, rows, lookup
+
+
 def incidence_matrix(surface_idx: np.ndarray, basis_idx: np.ndarray, table: OffsetTable):
     """Voxel-offset incidences: entry (b, row) = 1 if a surface voxel sits at that offset from b.
 
@@ -258,26 +295,44 @@ def incidence_matrix(surface_idx: np.ndarray, basis_idx: np.ndarray, table: Offs
         The table embedded in a cube that holds every offset between the two sets, so that
         ``incidences @ lookup`` are the descriptors.
     """
-    s = np.asarray(surface_idx, dtype=np.int64).reshape(-1, 3)
-    b = np.asarray(basis_idx, dtype=np.int64).reshape(-1, 3)
-    both = np.concatenate([s, b]) if len(s) and len(b) else np.zeros((1, 3), np.int64)
-    extent = both.max(axis=0) - both.min(axis=0)
-    # Rounded up to a multiple of 16 so that the frames of a sequence share a few cached
-    # embeddings (building one costs a pass over all its rows).
-    half = tuple(int(max(table.reach, -(-e // 16) * 16)) for e in extent)
-    lookup = table.embedded(half)
-    sides = np.array(half) * 2 + 1
-    lo = both.min(axis=0)
-    # row(s - b) = L(s - lo) - L(b - lo) + L(half): one subtraction per pair, no clipping.
-    ls = _linear(s - lo, sides)
-    lb = _linear(b - lo, sides) - _linear(np.array(half), sides)
-    n_b, n_s = len(b), len(s)
-    # int32 indices when they fit, as scipy would otherwise copy them down to int32 itself
-    idx_t = np.int32 if max(lookup.shape[0], n_b * n_s) < 2 ** 31 - 1 else np.int64
-    rows = (ls.astype(idx_t)[None, :] - lb.astype(idx_t)[:, None]).ravel()
-    indptr = np.arange(n_b + 1, dtype=idx_t) * idx_t(n_s)
-    inc = sp.csr_matrix((np.ones(n_b * n_s), rows, indptr), shape=(n_b, lookup.shape[0]))
+    indptr, rows, lookup = _incidence_arrays(surface_idx, basis_idx, table)
+    inc = sp.csr_matrix((np.ones(len(rows)), rows, indptr),
+                        shape=(len(indptr) - 1, lookup.shape[0]))
     return inc, lookup
+
+
+def _dense_product(indptr, rows, lookup) -> np.ndarray:
+    """``(incidences @ lookup).toarray()`` by SciPy's CSR x CSR kernel, skipping its sizing pass.
+
+    ``csr_matmat`` accumulates each output row over the row's incidences in order, exactly as
+    the ``@`` operator does (it is the kernel ``@`` calls), but writes into buffers sized for a
+    dense result instead of the exact count that ``@`` first computes in a separate pass.
+    """
+    n_b, n_bins = len(indptr) - 1, lookup.shape[1]
+    idx_t = indptr.dtype
+    lp = np.asarray(lookup.indptr, dtype=idx_t)
+    lj = np.asarray(lookup.indices, dtype=idx_t)
+    lx = np.asarray(lookup.data, dtype=np.float64)
+    cp = np.empty(n_b + 1, dtype=idx_t)
+    cj = np.empty(n_b * n_bins, dtype=idx_t)  # a row holds at most n_bins distinct columns
+    cx = np.empty(n_b * n_bins, dtype=np.float64)
+    _csr_matmat(n_b, n_bins, indptr, rows, _ones(len(rows)), lp, lj, lx, cp, cj, cx)
+    nnz = int(cp[-1])
+    out = np.zeros((n_b, n_bins))
+    out[np.repeat(np.arange(n_b), np.diff(cp)), cj[:nnz]] = cx[:nnz]
+    return out
+
+
+_ONES = np.ones(0)
+
+
+def _ones(n: int) -> np.ndarray:
+    """A read-only all-ones float64 vector of length n (grown on demand, shared)."""
+    global _ONES
+    if len(_ONES) < n:
+        _ONES = np.ones(max(n, 2 * len(_ONES)))
+        _ONES.flags.writeable = False
+    return _ONES[:n]
 
 
 class ShapeContext3D:
@@ -345,7 +400,7 @@ class ShapeContext3D:
                             int(self.n_a), float(self.soft_width) if self.soft else 0.0)
 
     def describe(self, surface_idx: np.ndarray, basis_idx: np.ndarray, voxel_size: float,
-                 height: float) -> np.ndarray:
+                 height: float, method: str = "fast") -> np.ndarray:
         """3DSC descriptors at the basis voxels.
 
         Parameters
@@ -358,6 +413,9 @@ class ShapeContext3D:
             l, metres.
         height : float
             Subject height h, metres.
+        method : {"fast", "sparse"}
+            ``"sparse"`` is the reference ``(incidences @ lookup).toarray()``; ``"fast"`` runs
+            the same kernel without its sizing pass (module docstring, Speed): equal bit for bit.
 
         Returns
         -------
@@ -365,7 +423,12 @@ class ShapeContext3D:
             Weighted soft votes; ``(D / table.bin_weights).sum(1)`` is the number of surface
             voxels in each support.
         """
+        if method not in ("fast", "sparse"):
+            raise ValueError(f"method must be 'fast' or 'sparse', got {method!r}")
         table = self.table(voxel_size, height)
+        if method == "fast" and _csr_matmat is not None:
+            indptr, rows, lookup = _incidence_arrays(surface_idx, basis_idx, table)
+            return _dense_product(indptr, rows, lookup)
         inc, lookup = incidence_matrix(surface_idx, basis_idx, table)
         return (inc @ lookup).toarray()
 

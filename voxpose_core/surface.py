@@ -37,14 +37,15 @@ def surface_mask(occupancy: np.ndarray) -> np.ndarray:
 
 def occupied_box(occ: np.ndarray):
     """Tuple of slices bounding the occupied voxels of a 3-D bool array, or None if empty."""
-    sl = []
-    for axis in range(3):
-        others = tuple(a for a in range(3) if a != axis)
-        hit = np.flatnonzero(occ.any(axis=others))
-        if hit.size == 0:
-            return None
-        sl.append(slice(int(hit[0]), int(hit[-1]) + 1))
-    return tuple(sl)
+    occ = np.asarray(occ, dtype=bool)
+    # one reduction over the whole array (its contiguous last axis), the rest on small arrays
+    column = occ.any(axis=2)
+    xs, ys = np.flatnonzero(column.any(axis=1)), np.flatnonzero(column.any(axis=0))
+    if xs.size == 0:
+        return None
+    sx, sy = slice(int(xs[0]), int(xs[-1]) + 1), slice(int(ys[0]), int(ys[-1]) + 1)
+    zs = np.flatnonzero(occ[sx, sy].any(axis=(0, 1)))
+    return sx, sy, slice(int(zs[0]), int(zs[-1]) + 1)
 
 
 def _surface_of(occ: np.ndarray) -> np.ndarray:
@@ -56,12 +57,14 @@ def _surface_of(occ: np.ndarray) -> np.ndarray:
     return occ & ~interior
 
 
-def surface_voxels(occupancy: np.ndarray) -> np.ndarray:
+def surface_voxels(occupancy: np.ndarray, box=None) -> np.ndarray:
     """Indices of the surface voxels, in C order.
 
     Parameters
     ----------
     occupancy : ndarray (nx, ny, nz), bool
+    box : tuple of 3 slices, optional
+        :func:`occupied_box` of ``occupancy`` if the caller has it already.
 
     Returns
     -------
@@ -70,22 +73,42 @@ def surface_voxels(occupancy: np.ndarray) -> np.ndarray:
     occ = np.asarray(occupancy, dtype=bool)
     if occ.ndim != 3:
         raise ValueError(f"occupancy must be 3-D, got shape {occ.shape}")
-    box = occupied_box(occ)
+    if box is None:
+        box = occupied_box(occ)
     if box is None:
         return np.zeros((0, 3), dtype=np.intp)
     return np.argwhere(_surface_of(occ[box])) + [b.start for b in box]
 
 
-def _cell_keys(idx: np.ndarray, cell: float) -> np.ndarray:
-    """Linear key of the cubic cell (edge ``cell`` voxels, anchored at idx.min) of each voxel."""
-    c = np.floor((idx - idx.min(axis=0)) / cell).astype(np.int64)
+def _cell_keys(idx: np.ndarray, cell: float, rel=None):
+    """Linear key of the cubic cell (edge ``cell`` voxels, anchored at idx.min) of each voxel.
+
+    ``rel`` is ``idx - idx.min(axis=0)`` if the caller has it. Returns the keys and the number
+    of possible keys (the product of the cell grid's dimensions).
+    """
+    if rel is None:
+        rel = idx - idx.min(axis=0)
+    c = np.floor(rel / cell).astype(np.int64)
     dims = c.max(axis=0) + 1
-    return (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+    return (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2], int(np.prod(dims))
 
 
-def count_cells(idx: np.ndarray, cell: float) -> int:
+# Above this many possible cell keys (sparse points over a huge extent) the counts sort instead.
+_DENSE_KEYS = 1 << 24
+
+
+def _count_keys(keys: np.ndarray, n_keys: int) -> int:
+    """Number of distinct values of ``keys`` in [0, n_keys) (no sort)."""
+    if n_keys > _DENSE_KEYS:
+        return int(np.unique(keys).size)
+    seen = np.zeros(n_keys, dtype=bool)
+    seen[keys] = True
+    return int(np.count_nonzero(seen))
+
+
+def count_cells(idx: np.ndarray, cell: float, rel=None) -> int:
     """Number of occupied cells of edge ``cell`` (in voxels) over the points ``idx`` (N, 3)."""
-    return int(np.unique(_cell_keys(idx, cell)).size)
+    return _count_keys(*_cell_keys(idx, cell, rel))
 
 
 def basis_cell_size(surface_idx: np.ndarray, n: int = 200, iterations: int = 30,
@@ -119,8 +142,9 @@ def basis_cell_size(surface_idx: np.ndarray, n: int = 200, iterations: int = 30,
     cell = float(np.clip(np.sqrt(S / n), lo, hi))
     best = None
     rescale = True
+    rel = idx - idx.min(axis=0)
     for _ in range(iterations):
-        m = count_cells(idx, cell)
+        m = count_cells(idx, cell, rel)
         cand = (abs(m - n), -cell)
         improved = best is None or cand < best
         best = cand if improved else best
@@ -163,15 +187,25 @@ def basis_voxels(surface_idx: np.ndarray, n: int = 200,
     if idx.shape[0] == 0:
         return idx.copy()
     cell = basis_cell_size(idx, n) if cell_size is None else float(cell_size)
-    keys = _cell_keys(idx, cell)
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
+    rel = idx - idx.min(axis=0)
+    keys, n_keys = _cell_keys(idx, cell, rel)
+    # rank of each voxel's cell among the occupied cells in key order (np.unique's inverse)
+    if n_keys > _DENSE_KEYS:
+        _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+        inverse = inverse.ravel()
+    else:
+        full = np.bincount(keys, minlength=n_keys)
+        occupied = full > 0
+        inverse = (np.cumsum(occupied) - 1)[keys]
+        counts = full[occupied]
     pts = idx.astype(np.float64)
     centroid = np.stack([np.bincount(inverse, pts[:, a]) for a in range(3)], axis=1)
     centroid /= counts[:, None]
     d2 = np.sum((pts - centroid[inverse]) ** 2, axis=1)
     # sort by cell, then distance, then C-order position (so the input order does not matter);
-    # the first of each cell is its pick
-    order = np.lexsort((idx[:, 2], idx[:, 1], idx[:, 0], d2, inverse))
+    # the first of each cell is its pick. The C-order key of ``rel`` orders as (i, j, k) does.
+    span = rel.max(axis=0).astype(np.int64) + 1
+    c_order = (rel[:, 0].astype(np.int64) * span[1] + rel[:, 1]) * span[2] + rel[:, 2]
+    order = np.lexsort((c_order, d2, inverse))
     first = np.r_[True, inverse[order][1:] != inverse[order][:-1]]
     return idx[order[first]]
