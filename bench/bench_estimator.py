@@ -95,8 +95,10 @@ def _new_stages(est, grid, pt):
     h = est.config.divisions * grid.voxel_size
     desc = est.describer.sc.describe(surf, basis, grid.voxel_size, h)
     t.append(pt())
-    ijk = np.argwhere(occ[box]) + np.array([b.start for b in box])
-    centroid = grid.index_to_world(ijk).mean(axis=0)
+    inside = occ[box]
+    sums = [np.arange(b.start, b.stop) @ inside.sum(axis=ax)
+            for b, ax in zip(box, ((1, 2), (0, 2), (0, 1)))]
+    centroid = grid.index_to_world(np.array(sums, dtype=np.float64) / np.count_nonzero(inside))
     t.append(pt())
     x = est.features_.transform_set(desc)[None]
     t.append(pt())

@@ -120,9 +120,13 @@ class Describer:
             desc = self.sc.describe(surf, basis, grid.voxel_size, h, method="sparse")
             return FrameObservation(desc, grid.occupied_points().mean(axis=0), h)
         desc = self.sc.describe(surf, basis, grid.voxel_size, h)
-        # the occupied voxels in the same (C) order as grid.occupied_points(): the same mean
-        ijk = np.argwhere(occ[box]) + np.array([b.start for b in box])
-        return FrameObservation(desc, grid.index_to_world(ijk).mean(axis=0), h)
+        # mean index of the occupied voxels from their counts per slab of the box (exact
+        # integers), instead of the mean of all their world centres: the same to round-off
+        inside = occ[box]
+        sums = [np.arange(b.start, b.stop) @ inside.sum(axis=ax)
+                for b, ax in zip(box, ((1, 2), (0, 2), (0, 1)))]
+        mean_ijk = np.array(sums, dtype=np.float64) / np.count_nonzero(inside)
+        return FrameObservation(desc, grid.index_to_world(mean_ijk), h)
 
 
 # ----------------------------------------------------------------------------- estimator
