@@ -2,7 +2,8 @@
 
 The frames of ``bags/demo_09_12.mcap`` (6 cameras, l = h / 60) are carved once with
 ``carve.carve_bag``; then every frame goes through the estimator of the bundled model twice in
-the same run, interleaved frame by frame so that both paths see the same machine load:
+the same run, alternating whole passes over the frames (``--interleave frame``: frame by
+frame) so that both paths see the same machine load:
 
 * ``new``: the default paths (``Describer(grid)``, ``ShapeContext3D.describe(method="fast")``,
   ``MPPCA.transform_set``, the cached joint chain of ``PoseEstimator.joint_positions``);
@@ -119,6 +120,9 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=None, help="model file (default: the bundled one)")
     ap.add_argument("--frames", type=int, default=300, help="most frames carved")
     ap.add_argument("--repeat", type=int, default=3, help="passes over the frames")
+    ap.add_argument("--interleave", choices=("pass", "frame"), default="pass",
+                    help="alternate the paths by whole passes over the frames (default) or "
+                         "frame by frame (each path then starts with caches the other filled)")
     ap.add_argument("--baseline", default=None, metavar="REV",
                     help="time the estimator of this git revision as 'old'")
     args = ap.parse_args(argv)
@@ -151,24 +155,37 @@ def main(argv=None) -> int:
             new.predict(g)
         T_old, T_new, P_old, P_new = [], [], [], []
         worst = dict(desc=0.0, features=0.0, angles=0.0, joints=0.0)
-        for rep in range(args.repeat):
-            for i, g in enumerate(grids):
-                first = (i + rep) % 2 == 0  # alternate which path runs first
-                for which in ((0, 1) if first else (1, 0)):
-                    if which == 0:
-                        to, ro = _old_stages(old, g, pt, mods)
-                        T_old.append(to)
-                    else:
-                        tn, rn = _new_stages(new, g, pt)
-                        T_new.append(tn)
-                for which in ((0, 1) if first else (1, 0)):
+        predict_old = {} if args.baseline else {"method": "reference"}
+
+        def run(which, frames):
+            """Stages then predict of one path over ``frames``; returns the stage outputs."""
+            outs = []
+            for g in frames:
+                if which == 0:
+                    to, ro = _old_stages(old, g, pt, mods)
+                    T_old.append(to)
                     a = pt()
-                    if which == 0:
-                        old.predict(g, **({} if args.baseline else {"method": "reference"}))
-                        P_old.append(1e3 * (pt() - a))
-                    else:
-                        new.predict(g)
-                        P_new.append(1e3 * (pt() - a))
+                    old.predict(g, **predict_old)
+                    P_old.append(1e3 * (pt() - a))
+                else:
+                    tn, ro = _new_stages(new, g, pt)
+                    T_new.append(tn)
+                    a = pt()
+                    new.predict(g)
+                    P_new.append(1e3 * (pt() - a))
+                outs.append(ro)
+            return outs
+
+        for rep in range(args.repeat):
+            order = (0, 1) if rep % 2 == 0 else (1, 0)  # alternate which path runs first
+            if args.interleave == "frame":
+                res = {0: [], 1: []}
+                for g in grids:
+                    for which in order:
+                        res[which] += run(which, [g])
+            else:  # whole passes: each path runs warm, as the live estimator does
+                res = {which: run(which, grids) for which in order}
+            for ro, rn in zip(res[0], res[1]):
                 d_old, x_old, a_old, j_old = ro
                 d_new, x_new, a_new, j_new = rn
                 scale = np.maximum(np.abs(d_old), 1e-300)
@@ -178,8 +195,8 @@ def main(argv=None) -> int:
                 worst["angles"] = max(worst["angles"], float(np.abs(a_new - a_old).max()))
                 worst["joints"] = max(worst["joints"], float(np.abs(j_new - j_old).max()))
     T_old, T_new = np.array(T_old), np.array(T_new)
-    print(f"\nms per frame, CPU, median of {len(T_new)} ({args.repeat} x {len(grids)} frames); "
-          f"old = {label}")
+    print(f"\nms per frame, CPU, median of {len(T_new)} ({args.repeat} x {len(grids)} frames, "
+          f"paths alternated by {args.interleave}); old = {label}")
     print(f"{'stage':<10} {'old':>8} {'new':>8}")
     for k, name in enumerate(STAGES):
         print(f"{name:<10} {np.median(T_old[:, k]):8.3f} {np.median(T_new[:, k]):8.3f}")

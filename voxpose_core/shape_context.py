@@ -329,10 +329,12 @@ _ONES = np.ones(0)
 def _ones(n: int) -> np.ndarray:
     """A read-only all-ones float64 vector of length n (grown on demand, shared)."""
     global _ONES
-    if len(_ONES) < n:
-        _ONES = np.ones(max(n, 2 * len(_ONES)))
-        _ONES.flags.writeable = False
-    return _ONES[:n]
+    ones = _ONES  # a local reference: another thread may replace the shared one meanwhile
+    if len(ones) < n:
+        ones = np.ones(max(n, 2 * len(ones)))
+        ones.flags.writeable = False
+        _ONES = ones
+    return ones[:n]
 
 
 class ShapeContext3D:

@@ -38,14 +38,15 @@ def surface_mask(occupancy: np.ndarray) -> np.ndarray:
 def occupied_box(occ: np.ndarray):
     """Tuple of slices bounding the occupied voxels of a 3-D bool array, or None if empty."""
     occ = np.asarray(occ, dtype=bool)
-    # one reduction over the whole array (its contiguous last axis), the rest on small arrays
-    column = occ.any(axis=2)
-    xs, ys = np.flatnonzero(column.any(axis=1)), np.flatnonzero(column.any(axis=0))
-    if xs.size == 0:
+    # one reduction over the whole array, along its first axis (element-wise ORs of contiguous
+    # (ny, nz) slabs: vectorised), then small ones: the x extent within the (y, z) box only
+    yz = occ.any(axis=0)
+    ys, zs = np.flatnonzero(yz.any(axis=1)), np.flatnonzero(yz.any(axis=0))
+    if ys.size == 0:
         return None
-    sx, sy = slice(int(xs[0]), int(xs[-1]) + 1), slice(int(ys[0]), int(ys[-1]) + 1)
-    zs = np.flatnonzero(occ[sx, sy].any(axis=(0, 1)))
-    return sx, sy, slice(int(zs[0]), int(zs[-1]) + 1)
+    sy, sz = slice(int(ys[0]), int(ys[-1]) + 1), slice(int(zs[0]), int(zs[-1]) + 1)
+    xs = np.flatnonzero(occ[:, sy, sz].any(axis=(1, 2)))
+    return slice(int(xs[0]), int(xs[-1]) + 1), sy, sz
 
 
 def _surface_of(occ: np.ndarray) -> np.ndarray:
