@@ -57,11 +57,16 @@ _LOG2PI = np.log(2.0 * np.pi)
 
 
 # --------------------------------------------------------------------------- kernels
-def squared_distances(A, B):
-    """Squared Euclidean distances, ``A (n, d)``, ``B (m, d)`` -> ``(n, m)``, clipped >= 0."""
+def squared_distances(A, B, B_sq=None):
+    """Squared Euclidean distances, ``A (n, d)``, ``B (m, d)`` -> ``(n, m)``, clipped >= 0.
+
+    ``B_sq (m,)``, the squared norms of B's rows, may be passed when B is fixed (the relevance
+    vectors at prediction time)."""
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
-    d2 = (A * A).sum(1)[:, None] + (B * B).sum(1)[None, :] - 2.0 * (A @ B.T)
+    if B_sq is None:
+        B_sq = (B * B).sum(1)
+    d2 = (A * A).sum(1)[:, None] + B_sq[None, :] - 2.0 * (A @ B.T)
     return np.maximum(d2, 0.0)
 
 
@@ -586,7 +591,15 @@ class MVRVM:
     def design(self, X):
         """Phi(X) ``(n, 1 + R)`` on the kept basis: [1, G(x, relevance_X_[0]), ...]."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
-        return self._phi(X, self.relevance_X_, True)
+        if callable(self.kernel):
+            return self._phi(X, self.relevance_X_, True)
+        cache = self.__dict__.get("_rv_sq")
+        if cache is None or cache[0] is not self.relevance_X_:
+            cache = (self.relevance_X_, (self.relevance_X_ ** 2).sum(1))
+            self.__dict__["_rv_sq"] = cache  # the relevance vectors' norms, once per model
+        d2 = squared_distances(X, self.relevance_X_, cache[1])
+        K = np.exp(-d2 / (2.0 * self.width_ * self.width_))
+        return np.concatenate([np.ones((len(K), 1)), K], axis=1)
 
     def predict(self, X, return_std=False):
         """Predictive mean W phi(x) (eq. 2), optionally the predictive std.
