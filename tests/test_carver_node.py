@@ -105,16 +105,32 @@ class Probe:
         while not self._stop.is_set():
             self.ex.spin_once(timeout_sec=0.05)
 
+    @staticmethod
+    def _cls(cls):
+        """A message class, or a type name such as 'sensor_msgs/msg/JointState'."""
+        from voxpose_ros import runtime
+
+        return runtime.message_class(cls) if isinstance(cls, str) else cls
+
     def subscribe(self, topic, cls, depth=200):
         from voxpose_ros import qos
 
         self.subs[topic] = self.node.create_subscription(
-            cls, topic, lambda m, t=topic: self.got[t].append(m), qos.stream_qos(depth))
+            self._cls(cls), topic, lambda m, t=topic: self.got[t].append(m),
+            qos.stream_qos(depth))
 
     def publisher(self, topic, cls, depth=200):
         from voxpose_ros import qos
 
-        return self.node.create_publisher(cls, topic, qos.stream_qos(depth))
+        return self.node.create_publisher(self._cls(cls), topic, qos.stream_qos(depth))
+
+    def status(self, node):
+        """The latest JSON status of ``node`` on /voxpose/status (subscribe first), or None."""
+        for m in reversed(self.got["/voxpose/status"]):
+            s = json.loads(m.data)
+            if s.get("node") == node:
+                return s
+        return None
 
     @staticmethod
     def wait_for(pred, timeout=20.0, what="condition"):

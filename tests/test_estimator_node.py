@@ -18,14 +18,10 @@ into ``/voxels``. Checked:
 
 from __future__ import annotations
 
-import json
-import os
 import signal
 import subprocess
 import sys
-import threading
 import time
-from collections import defaultdict
 
 import numpy as np
 import pytest
@@ -38,6 +34,7 @@ from voxpose_core.carve import carve_bag  # noqa: E402
 from voxpose_core.pipeline import PoseEstimator  # noqa: E402
 from voxpose_core.rig import circular_rig  # noqa: E402
 from voxpose_core.synth import resolve_bvh, synthesize  # noqa: E402
+from test_carver_node import Probe as CarverProbe, node_env  # noqa: E402
 
 N_FRAMES = 20
 
@@ -62,65 +59,15 @@ def offline(grids):
     return {s: est.predict(g) for s, g in grids}
 
 
-class Probe:
-    """An rclpy node in the test process, spun in a thread: subscribes, publishes, waits."""
+class Probe(CarverProbe):
+    """The carver tests' probe, reading the estimator's status."""
 
-    def __init__(self):
-        from voxpose_ros import runtime
-
-        runtime.prepare_environment()
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node("probe", context=self.ctx)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
-        self.got = defaultdict(list)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while not self._stop.is_set():
-            self.ex.spin_once(timeout_sec=0.05)
-
-    def subscribe(self, topic, type_name, depth=200):
-        from voxpose_ros import qos, runtime
-
-        self.node.create_subscription(runtime.message_class(type_name), topic,
-                                      lambda m, t=topic: self.got[t].append(m),
-                                      qos.stream_qos(depth))
-
-    def publisher(self, topic, type_name, depth=200):
-        from voxpose_ros import qos, runtime
-
-        return self.node.create_publisher(runtime.message_class(type_name), topic,
-                                          qos.stream_qos(depth))
-
-    def status(self):
-        """The estimator's latest JSON status, or None."""
-        for m in reversed(self.got["/voxpose/status"]):
-            s = json.loads(m.data)
-            if s.get("node") == "estimator":
-                return s
-        return None
+    def status(self, node="estimator"):
+        return super().status(node)
 
     @staticmethod
     def wait_for(pred, timeout=30.0, what="condition"):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if pred():
-                return
-            time.sleep(0.05)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self.node.destroy_node()
-        self.ctx.try_shutdown()
+        return CarverProbe.wait_for(pred, timeout, what)
 
 
 @pytest.fixture()
@@ -131,14 +78,6 @@ def probe():
     p.subscribe("/voxpose/status", "std_msgs/msg/String")
     yield p
     p.close()
-
-
-def node_env(tmp_path) -> dict:
-    env = dict(os.environ)
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
 
 
 def start_estimator(tmp_path, *params):
