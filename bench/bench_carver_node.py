@@ -21,7 +21,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -55,31 +54,8 @@ def load_frames(bag, n):
 def node_in_thread(name):
     from voxpose_ros import runtime
 
-    runtime.prepare_environment()
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node(name, context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.05)
-
-    t = threading.Thread(target=spin, daemon=True)
-    t.start()
-
-    def close():
-        stop.set()
-        t.join(timeout=2)
-        node.destroy_node()
-        ctx.try_shutdown()
-
-    return node, close
+    spun = runtime.ThreadedNode(name)
+    return spun.node, spun.close
 
 
 # ---------------------------------------------------------------------- the publisher

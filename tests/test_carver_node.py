@@ -22,7 +22,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -86,24 +85,10 @@ class Probe:
     def __init__(self):
         from voxpose_ros import runtime
 
-        runtime.prepare_environment()
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node("probe", context=self.ctx)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
+        self._spun = runtime.ThreadedNode("probe")
+        self.node = self._spun.node
         self.got = defaultdict(list)
         self.subs = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while not self._stop.is_set():
-            self.ex.spin_once(timeout_sec=0.05)
 
     @staticmethod
     def _cls(cls):
@@ -142,10 +127,7 @@ class Probe:
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
     def close(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self.node.destroy_node()
-        self.ctx.try_shutdown()
+        self._spun.close()
 
 
 @pytest.fixture()

@@ -174,13 +174,8 @@ class _Monitor:
     def __init__(self):
         from voxpose_ros import qos, runtime
 
-        runtime.prepare_environment()
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node("voxpose_demo", context=self.ctx)
+        self._spun = runtime.ThreadedNode("voxpose_demo")
+        self.node = self._spun.node
         self.stamps = set()
         self.last_output = time.monotonic()
         self.status = {}
@@ -190,15 +185,6 @@ class _Monitor:
                                       qos.stream_qos(100))
         self.node.create_subscription(runtime.message_class("std_msgs/msg/String"),
                                       STATUS_TOPIC, self._on_status, qos.stream_qos(20))
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while not self._stop.is_set():
-            self.ex.spin_once(timeout_sec=0.05)
 
     def _on_joint_state(self, msg) -> None:
         with self._lock:
@@ -230,10 +216,7 @@ class _Monitor:
         return sum(int(self.status.get(k, {}).get("pending", 0)) for k in ("carver", "estimator"))
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        self.node.destroy_node()
-        self.ctx.try_shutdown()
+        self._spun.close()
 
 
 def _wait(pred, timeout: float, nodes, what: str) -> None:

@@ -522,3 +522,35 @@ def run_node(node_factory: Callable, args: Optional[List[str]] = None, name: Opt
         rclpy.try_shutdown()
         signals.restore()
     return code
+
+
+class ThreadedNode:
+    """An rclpy node in its own context, spun by a single-threaded executor in a daemon thread.
+
+    For processes that are not nodes themselves but need to watch the graph (``voxpose demo``,
+    tests, benchmarks). ``close()`` stops the thread and shuts the context down.
+    """
+
+    def __init__(self, name: str):
+        prepare_environment()
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node(name, context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        while not self._stop.is_set():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
