@@ -324,3 +324,30 @@ def test_paper_pipeline_numbers_on_the_project_body():
     # how the lattice falls) can come apart under 26-connectivity, so no single-blob claim
     assert component_extent(grid.occupancy, grid.voxel_size)[1] > 1.7
     assert largest_component(grid.occupancy).sum() > 0.85 * grid.count
+
+
+def test_lazy_volume_luts_equal_the_whole_volume_projected(person_rig):
+    """The fine LUTs are projected by columns, on demand and by prepare(): once complete they
+    are the whole volume's projection_lut bit for bit, and carving a moving subject gives the
+    same grids whether prepare() ran between frames or not."""
+    from voxpose_core.carve import projection_lut
+
+    cams = person_rig
+    bounds = [[-2.0, -2.0, 0.0], [2.0, 2.0, 2.3]]
+    seq = [render(cams, *person(offset=(0.05 * i, -0.04 * i, 0.0))) for i in range(4)]
+    lazy, eager = AdaptiveCarver(cams, bounds), AdaptiveCarver(cams, bounds)
+    assert not lazy.prepared and lazy.prepare() is False  # no subject yet: nothing to do
+    for sils in seq:
+        a, b = lazy.carve(sils), eager.carve(sils)
+        while not eager.prepare(max_voxels=1 << 14):
+            pass
+        assert np.array_equal(a.occupancy, b.occupancy) and np.allclose(a.origin, b.origin)
+    done = lazy._projected.mean()
+    assert 0 < done < 1  # only the windows' columns so far
+    n = 0
+    while not lazy.prepare():
+        n += 1
+    assert lazy.prepared and n > 1
+    for cam, lut in zip(cams, lazy._volume_luts):
+        assert np.array_equal(lut, projection_lut(cam, lazy.fine_origin, lazy.voxel_size_,
+                                                  lazy.fine_shape))

@@ -53,7 +53,7 @@ def lattice_centres(origin, voxel_size: float, shape) -> Sequence[np.ndarray]:
 
 
 def projection_lut(camera: Camera, origin, voxel_size: float, shape,
-                   chunk: int = 1 << 20) -> np.ndarray:
+                   chunk: int = 1 << 18) -> np.ndarray:
     """Linear pixel index of every voxel centre in one camera.
 
     A voxel centre projecting to ``(u, v)`` falls in pixel ``(round(v), round(u))`` (pixel
@@ -67,7 +67,8 @@ def projection_lut(camera: Camera, origin, voxel_size: float, shape,
     voxel_size : float
     shape : tuple (nx, ny, nz)
     chunk : int
-        Voxels projected at a time (bounds the float64 temporaries on large grids).
+        Voxels projected at a time (bounds the float64 temporaries; 2**18 keeps them in cache:
+        0.09 s for 3.7 M voxels against 0.14 s with 2**20).
 
     Returns
     -------
@@ -75,13 +76,31 @@ def projection_lut(camera: Camera, origin, voxel_size: float, shape,
         ``-1`` where the centre is behind the camera or outside the image.
     """
     shape = tuple(int(n) for n in shape)
-    axes = lattice_centres(origin, voxel_size, shape)
+    lut = np.empty(shape, dtype=np.int32)
+    project_axes(camera, lattice_centres(origin, voxel_size, shape), lut, chunk)
+    return lut
+
+
+def project_axes(camera: Camera, axes, out: np.ndarray, chunk: int = 1 << 18) -> None:
+    """:func:`projection_lut` of the lattice whose centres have coordinates ``axes``, into
+    ``out``.
+
+    Element-wise in the axes: a sub-box of a lattice, given the slices of its axes, gets
+    exactly (bit for bit) the values of the whole lattice's LUT there.
+
+    Parameters
+    ----------
+    axes : 3 ndarrays (nx,), (ny,), (nz,)
+        World coordinates of the voxel centres along each axis.
+    out : ndarray (nx, ny, nz), int32
+        Filled in place (it may be a view of a larger LUT).
+    """
+    shape = tuple(len(a) for a in axes)
     # X_cam = R X + t is separable over the lattice axes: sum three broadcast outer terms
     # instead of a (N, 3) @ (3, 3) product over a meshgrid (about 10x faster, no (N, 3) array)
     cols = [camera.R[:, a][:, None] * axes[a][None, :] for a in range(3)]  # (3, n_a) each
     nyz = shape[1] * shape[2]
     yz = (cols[1][:, :, None] + cols[2][:, None, :]).reshape(3, nyz) + camera.t[:, None]
-    lut = np.empty(int(np.prod(shape)), dtype=np.int32)
     slabs_per_chunk = max(1, chunk // max(nyz, 1))
     K = camera.K
     for i0 in range(0, shape[0], slabs_per_chunk):
@@ -94,9 +113,8 @@ def projection_lut(camera: Camera, origin, voxel_size: float, shape,
                 x, y = camera.distort_normalized(x, y)
             u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
             v = K[1, 1] * y + K[1, 2]
-        lut[i0 * nyz:i1 * nyz] = _pixel_index(np.stack([u, v], axis=-1), zc, camera.width,
-                                              camera.height)
-    return lut.reshape(shape)
+        out[i0:i1] = _pixel_index_uv(u, v, zc, camera.width, camera.height).reshape(
+            i1 - i0, shape[1], shape[2])
 
 
 def _pixel_index(uv: np.ndarray, z: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -108,6 +126,23 @@ def _pixel_index(uv: np.ndarray, z: np.ndarray, width: int, height: int) -> np.n
     idx = np.full(z.shape, -1, dtype=np.int32)
     idx[seen] = (row[seen] * width + col[seen]).astype(np.int32)
     return idx
+
+
+def _pixel_index_uv(u: np.ndarray, v: np.ndarray, z: np.ndarray, width: int,
+                    height: int) -> np.ndarray:
+    """:func:`_pixel_index` of separate (N,) u and v, in place on them (no (N, 2) stack, no
+    masked scatter): the same values, about twice as fast."""
+    with np.errstate(invalid="ignore"):
+        col = np.floor(np.add(u, 0.5, out=u), out=u)
+        row = np.floor(np.add(v, 0.5, out=v), out=v)
+        seen = z > 0
+        seen &= col >= 0
+        seen &= col < width
+        seen &= row >= 0
+        seen &= row < height
+        row *= width
+        row += col
+    return np.where(seen, row, -1.0).astype(np.int32)
 
 
 def extended_silhouette(silhouette: np.ndarray, outside_value: int) -> np.ndarray:
@@ -377,8 +412,16 @@ class AdaptiveCarver:
     ``coarse_size``; the largest connected component gives the subject's position and, on the
     very first frame, its height ``h`` (z-extent). From then on each frame is carved at
     ``l = h / divisions`` in a fixed-size window centred on the previous frame's blob. The fine
-    LUTs are computed once over the whole capture volume and sliced per frame, when they fit in
+    LUTs cover the whole capture volume and are sliced per frame, when they fit in
     ``max_lut_bytes``; otherwise the window's LUTs are computed when the window moves.
+
+    The volume's LUTs are projected lazily, by columns (all z of one (x, y)): a frame projects
+    the columns of its window not projected yet (the first fine frame its whole window, later
+    ones the face the subject moved into), and :meth:`prepare` projects the rest when the
+    caller has time (a live node between frames). Projecting the whole volume on the first
+    frame took ~1 s, which a live pipeline pays as a second of queued frames. The values do
+    not depend on the order columns are projected in (:func:`project_axes`), so results are
+    the same whether ``prepare`` is called or not.
 
     Parameters
     ----------
@@ -430,6 +473,7 @@ class AdaptiveCarver:
         self.coarse = Carver(self.cameras, o, self.coarse_size, s, outside, min_views)
         self.height_ = None
         self.voxel_size_ = None
+        self._projected = None  # volume LUT columns projected (_setup_fine)
         self.reacquisitions_ = 0
         self._centre = None
         self._ref_count = None
@@ -447,15 +491,70 @@ class AdaptiveCarver:
         self.window_shape = tuple(int(n) for n in np.ceil(self.window_heights * self.divisions))
         n_vox = int(np.prod(self.fine_shape))
         if precompute and n_vox * 4 * len(self.cameras) <= self.max_lut_bytes:
-            self._volume_luts = [projection_lut(c, self.fine_origin, l, self.fine_shape)
-                                 for c in self.cameras]
+            # filled lazily by columns (class docstring): _project_columns, prepare
+            self._volume_luts = [np.empty(self.fine_shape, np.int32) for _ in self.cameras]
+            self._fine_axes = lattice_centres(self.fine_origin, l, self.fine_shape)
+            self._projected = np.zeros(self.fine_shape[:2], dtype=bool)
         else:
             self._volume_luts = None
+            self._projected = None
         # window flat position -> offset in the volume's flat index, for any window corner
         w = np.indices(self.window_shape).reshape(3, -1)
         strides = np.array([self.fine_shape[1] * self.fine_shape[2], self.fine_shape[2], 1])
         self._window_rel = (strides @ w).astype(np.intp)
         self._window_cache = (None, None)
+
+    def _project_columns(self, xs: slice, ys: slice) -> None:
+        """Project the volume LUTs' columns ``[xs, ys, :]`` that are not projected yet.
+
+        A window that moved projects the face it moved into: the x-rows missing entirely, then
+        the y-columns missing entirely, then the bounding box of what is left (an L-shaped face
+        would otherwise cost its whole bounding box, the window).
+        """
+        for axis in (1, 0, None):
+            todo = ~self._projected[xs, ys]
+            if not todo.any():
+                return
+            if axis is None:
+                ix, iy = np.flatnonzero(todo.any(1)), np.flatnonzero(todo.any(0))
+            elif axis == 1:
+                ix, iy = np.flatnonzero(todo.all(1)), np.arange(todo.shape[1])
+            else:
+                ix, iy = np.arange(todo.shape[0]), np.flatnonzero(todo.all(0))
+            if ix.size and iy.size:
+                self._project_box(slice(xs.start + ix[0], xs.start + ix[-1] + 1),
+                                  slice(ys.start + iy[0], ys.start + iy[-1] + 1))
+
+    def _project_box(self, bx: slice, by: slice) -> None:
+        axes = (self._fine_axes[0][bx], self._fine_axes[1][by], self._fine_axes[2])
+        for cam, lut in zip(self.cameras, self._volume_luts):
+            project_axes(cam, axes, lut[bx, by])
+        self._projected[bx, by] = True
+
+    @property
+    def prepared(self) -> bool:
+        """True when nothing is left for :meth:`prepare` to do (the subject's height is known
+        and the volume LUTs are complete, or there are none to build)."""
+        return self.height_ is not None and (self._projected is None or
+                                             bool(self._projected.all()))
+
+    def prepare(self, max_voxels: int = 1 << 15) -> bool:
+        """Project some of the volume LUTs not projected yet: at most about ``max_voxels``
+        voxels per camera (whole x-rows of columns, at least one). For a caller with time
+        between frames; a frame then never waits for a column. Returns :attr:`prepared`.
+
+        About 4 ms for 6 cameras and the default ``max_voxels``, on one core.
+        """
+        if self.height_ is None or self._projected is None:
+            return self.prepared
+        rows = np.flatnonzero(~self._projected.all(axis=1))
+        if rows.size:
+            nyz = self.fine_shape[1] * self.fine_shape[2]
+            x0 = int(rows[0])
+            self._project_columns(slice(x0, min(self.fine_shape[0],
+                                                x0 + max(1, int(max_voxels) // nyz))),
+                                  slice(0, self.fine_shape[1]))
+        return self.prepared
 
     def _window_corner(self, centre) -> np.ndarray:
         """Lattice index of the window's first voxel for a window centred at ``centre`` (world).
@@ -489,6 +588,7 @@ class AdaptiveCarver:
         inside = np.all(corner >= 0) and np.all(corner + ws <= np.asarray(self.fine_shape))
         if self._volume_luts is not None and inside:
             sl = tuple(slice(a, a + n) for a, n in zip(corner, ws))
+            self._project_columns(sl[0], sl[1])
             first = [v[sl] for v in self._volume_luts]  # views, no copy
             flat_luts = [v.reshape(-1) for v in self._volume_luts]
             offset = int(np.ravel_multi_index(tuple(corner), self.fine_shape))
