@@ -13,6 +13,12 @@ estimates what is there, so the executor keeps taking messages while a frame is 
 every message that is pushed out of the mailbox unestimated is counted (``skipped``). The worker
 publishes (rclpy publishers are thread-safe); the single-threaded executor only moves messages.
 
+Start-up: the model is loaded and one frame is estimated before ``/voxels`` is subscribed to
+(:func:`warmup_grid`: the standing body model voxelized at l = h / 60): the first call builds
+the 3DSC offset table and the caches of every stage (~0.2 s in a live process, against ~10 ms
+for later frames), which a live pipeline would otherwise pay as skipped frames. Then the node
+logs ``ready`` and its status says ``"ready": true``.
+
 A malformed grid (sizes that disagree with the occupancy bytes, a wrong ``occupied_count``, a
 non-positive ``voxel_size``, an empty grid) is logged naming the topic and the field, counted
 (``bad``) and skipped; the node keeps running. A missing or damaged model is one line and exit
@@ -45,7 +51,10 @@ from collections import deque  # noqa: E402
 
 from rclpy.node import Node  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from voxpose_core import names  # noqa: E402
+from voxpose_core.grid import VoxelGrid  # noqa: E402
 from voxpose_core.pipeline import DEFAULT_MODEL, PoseEstimator  # noqa: E402
 
 from . import convert, diagnostics, qos, runtime  # noqa: E402
@@ -101,6 +110,10 @@ class Estimator(Node):
         self._predict_ms, self._latency_ms = _Window(), _Window()
         self._started = time.monotonic()
         self._last_bad = ("", -1e9)
+        t0 = time.perf_counter()
+        self._est.predict(warmup_grid(self._est.config.divisions))
+        self.warmup_ms = (time.perf_counter() - t0) * 1e3
+        self.ready = True
         self.create_subscription(runtime.message_class(VOXEL_GRID_TYPE), names.VOXELS_TOPIC,
                                  self._on_voxels, sub_qos)
         self.create_timer(p["status_period"], self._publish_status)
@@ -108,8 +121,9 @@ class Estimator(Node):
             self.create_timer(p["summary_period"], self._log_summary)
         self._worker = threading.Thread(target=self._work, name="estimator", daemon=True)
         self._worker.start()
-        self.get_logger().info(f"model {self.model_path} loaded; estimating {names.VOXELS_TOPIC} "
-                               f"-> {names.JOINT_STATES_TOPIC}, {names.JOINTS_TOPIC} "
+        self.get_logger().info(f"ready: model {self.model_path} loaded, warm-up frame "
+                               f"{self.warmup_ms:.0f} ms; estimating {names.VOXELS_TOPIC} -> "
+                               f"{names.JOINT_STATES_TOPIC}, {names.JOINTS_TOPIC} "
                                f"(queue_depth {p['queue_depth']})")
 
     # the mailbox ---------------------------------------------------------------------------
@@ -175,7 +189,7 @@ class Estimator(Node):
         with self._cv:
             pending = len(self._mailbox) + int(self._busy)
         return {"node": self.get_name(), "uptime_s": round(time.monotonic() - self._started, 1),
-                "model": self.model_path, "received": self.received,
+                "model": self.model_path, "ready": self.ready, "received": self.received,
                 "published": self.published, "skipped": self.skipped, "bad": self.bad,
                 "pending": pending, "predict_ms": self._predict_ms.summary(),
                 "latency_ms": self._latency_ms.summary()}
@@ -204,6 +218,21 @@ class Estimator(Node):
         if self._worker.is_alive():
             self._worker.join(timeout=5.0)  # the frame being estimated (~0.1 s)
         self._log_summary()
+
+
+def warmup_grid(divisions: float = 60.0, height: float = 1.75) -> VoxelGrid:
+    """The standing body model (:mod:`voxpose_core.body`, T-pose) voxelized at l = h /
+    ``divisions``: a frame like a carved one, for warming the estimator up."""
+    from voxpose_core.body import BodyModel, points_inside, standing_pose
+
+    jnames, pos, rot = standing_pose(height, arms="tpose")
+    centres, A = BodyModel(height).ellipsoids(jnames, pos[0], rot[0])
+    l = height / divisions
+    lo = centres.min(0) - 0.15 * height
+    shape = tuple(int(n) for n in np.ceil((centres.max(0) + 0.15 * height - lo) / l))
+    ijk = np.indices(shape).reshape(3, -1).T
+    inside = points_inside(lo + ijk * l, centres, A)
+    return VoxelGrid(lo, l, inside.reshape(shape))
 
 
 def main(args=None) -> int:
