@@ -8,21 +8,28 @@ with its topic and field, counted, and skipped. Frames are paired by header stam
 :class:`~voxpose_core.carve.AdaptiveCarver` and published as ``voxpose_msgs/msg/VoxelGrid``
 stamped with the capture stamp, frame ``world``. Carving runs in the executor's thread (a
 carving thread starves the receiving one on two cores, and frames then time out); the time
-spent carving is left out of ``timeout_ms``, and ``queue_depth`` must cover the first carve,
-which builds the lookup tables (about a second).
+spent carving is left out of ``timeout_ms``.
+
+Start-up: the rig's tables (the coarse lookup tables; scipy's labelling) are built and an empty
+frame is carved before the camera subscriptions are made, then the node logs ``ready`` and its
+status says ``"ready": true``. The fine tables depend on the subject's height, measured on the
+first frame with a subject: that frame projects only its window's columns (~0.2 s instead of
+~1.2 s for the whole volume), and the node projects the rest between frames
+(``AdaptiveCarver.prepare``, a few ms at a time), so later frames never wait for a table.
 
 k of n: with ``min_views: k`` a frame that lacks cameras (one stopped, or sent a bad image) is
 carved from the ones it has when at least k are there, a missing camera counting as one that
 sees nothing (a voxel needs k cameras' silhouettes); with fewer it is dropped and counted. A
-camera that comes back is simply in the next frames again.
+camera that comes back is simply in the next frames again. Which cameras are live, their
+counts and rates: :class:`voxpose_core.camera_health.CameraHealth`.
 
 Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (per-camera
 rates, counts, carve time and capture-to-publish latency); every
 ``summary_period`` and at shutdown one log line with the counts. Status keys: ``node``,
 ``uptime_s``, ``rig``, ``carved``, ``partial`` (k of n), ``dropped``, ``pending``,
 ``carve_ms`` and ``latency_ms`` (``median``, ``p99``, ``last``; latency only for live stamps),
-``cameras``: name -> ``rate_hz``, ``received``, ``bad``, ``missing``, ``late``, ``repeated``,
-``backwards``. The same, as ``diagnostic_msgs/msg/DiagnosticArray``, on ``/diagnostics``
+``ready``, ``cameras``: name -> ``rate_hz``, ``received``, ``bad``, ``lost``, ``losses``,
+``missing``, ``late``, ``repeated``, ``backwards``. The same, as ``diagnostic_msgs/msg/DiagnosticArray``, on ``/diagnostics``
 (:mod:`voxpose_ros.diagnostics`: a status per camera and one for the carver).
 
 Topics of cameras that are not in the rig, or that carry another type, are reported once; a
@@ -40,6 +47,7 @@ import numpy as np
 from rclpy.node import Node
 
 from voxpose_core import names
+from voxpose_core.camera_health import CameraHealth
 from voxpose_core.carve import AdaptiveCarver
 from voxpose_core.errors import VoxposeError
 from voxpose_core.rig import capture_volume, load_rig, rig_from_yaml_text
@@ -49,6 +57,7 @@ from . import convert, diagnostics, qos, runtime
 
 STATUS_TOPIC = "/voxpose/status"
 IMAGE_TYPE = "sensor_msgs/msg/Image"
+IDLE_MS = 8.0  # no image for this long (and no open frame): time to prepare tables
 
 DEFAULTS = {
     "rig_file": "",
@@ -108,7 +117,8 @@ class Carver(Node):
         self._string = runtime.message_class(qos.RIG_TYPE)
         self._status = self.create_publisher(self._string, STATUS_TOPIC, qos.stream_qos(10))
         self._diagnostics, self._last_stats = diagnostics.publisher(self), None
-        self.rig = self._sync = self._carver = None
+        self.rig = self._sync = self._carver = self.health = None
+        self.ready = False
         self._subs, self._reported = {}, set()
         self.carved = 0
         self._carve_ms, self._latency_ms = _Window(), _Window()
@@ -167,27 +177,26 @@ class Carver(Node):
         if k > n:
             raise runtime.ParameterError(f"parameter 'min_views' is {k} but the rig from "
                                          f"{source} has {n} cameras")
+        t0 = time.perf_counter()
         self._carver = AdaptiveCarver(list(rig), capture_volume(rig), outside=p["outside"],
                                       min_views=None if k == n else k)
         self._sync = StampSynchronizer(rig.names, slop_ns=int(p["slop_ms"] * 1e6),
                                        timeout_ns=int(p["timeout_ms"] * 1e6), min_cameras=k)
         self._empty = {c.name: np.zeros((c.height, c.width), np.uint8) for c in rig}
-        self.received = {c: 0 for c in rig.names}
-        self.bad = {c: 0 for c in rig.names}
+        self._carver.carve([self._empty[c] for c in rig.names])  # warm-up: no subject, no state
+        self.health = CameraHealth(rig.names, stale_frames=p["stale_frames"])
         self._bad_logged = {}
-        self._arrivals = {c: deque(maxlen=64) for c in rig.names}
-        self._stale = set()
-        self._missing_seen = {c: 0 for c in rig.names}
-        self._run = {c: 0 for c in rig.names}
-        self._busy_ns = 0
+        self._busy_ns = self._last_image_ns = 0
         self.rig = rig
         for cam in rig:
             topic = names.silhouette_topic(cam.name)
             self._subs[topic] = self.create_subscription(
                 runtime.message_class(IMAGE_TYPE), topic,
                 lambda msg, cam=cam, topic=topic: self._on_image(cam, topic, msg), self._qos)
-        self.get_logger().info(f"carving {n} cameras ({', '.join(rig.names)}) from {source}; "
-                               f"min_views {k} of {n}")
+        self.ready = True
+        self.get_logger().info(f"ready: carving {n} cameras ({', '.join(rig.names)}) from "
+                               f"{source}; min_views {k} of {n}; tables built in "
+                               f"{(time.perf_counter() - t0) * 1e3:.0f} ms")
 
     # frames ----------------------------------------------------------------------------------
     def _on_image(self, cam, topic: str, msg) -> None:
@@ -199,13 +208,13 @@ class Carver(Node):
             self._log_bad(cam.name, f"{e}; image skipped")
             return
         stamp = convert.stamp_ns(msg.header.stamp)
-        self.received[cam.name] += 1
-        self._arrivals[cam.name].append(now)
+        self.health.on_image(cam.name, now)
+        self._last_image_ns = now
         self._carve(self._sync.add(cam.name, stamp, sil, self._sync_now()))
 
     def _log_bad(self, cam: str, text: str) -> None:
         """Count a bad image; log it unless the same text was logged for it < 1 s ago."""
-        self.bad[cam] += 1
+        self.health.on_bad(cam)
         now = time.monotonic()
         last_text, last_t = self._bad_logged.get(cam, (None, -1e9))
         if text != last_text or now - last_t > 1.0:
@@ -214,13 +223,24 @@ class Carver(Node):
 
     def _sync_now(self) -> int:
         """The synchronizer's clock: monotonic time minus the time spent carving, so that
-        frames queued behind a long carve (the first one builds the LUTs, ~1 s) do not time
-        out for our own delay: ``timeout_ms`` is time spent waiting for a camera."""
+        frames queued behind a long carve (the first with a subject, ~0.2 s) or table
+        preparation do not time out for our own delay: ``timeout_ms`` is time spent waiting for a camera."""
         return time.monotonic_ns() - self._busy_ns
 
     def _poll(self) -> None:
         if self._sync is not None:
             self._carve(self._sync.poll(self._sync_now()))
+            self._prepare()
+
+    def _prepare(self) -> None:
+        """A few ms of the fine tables not projected yet (module docstring), when idle: no open
+        frame and no image for ``IDLE_MS`` (a backlog drains first)."""
+        idle = (self._sync.pending == 0
+                and time.monotonic_ns() - self._last_image_ns > IDLE_MS * 1e6)
+        if idle and not self._carver.prepared:
+            t0 = time.perf_counter()
+            self._carver.prepare()
+            self._busy_ns += int((time.perf_counter() - t0) * 1e9)
 
     def _carve(self, frames) -> None:
         self._track(frames)
@@ -260,45 +280,27 @@ class Carver(Node):
                                         f"contract says {IMAGE_TYPE}; those are not received")
 
     def _track(self, frames) -> None:
-        """Report a camera missing from ``stale_frames`` closed frames in a row, and its
-        return. Counted on closed frames (stamp order), not arrival times: behind a long carve
-        the cameras' backlogs drain at different paces."""
-        for c in self.rig.names:
-            gone = self._sync.missing_[c] - self._missing_seen[c]
-            self._missing_seen[c] = self._sync.missing_[c]
-            if any(c in fr.items for fr in frames):
-                self._run[c] = 0
-                if c in self._stale:
-                    self._stale.discard(c)
-                    self.get_logger().info(f"camera {c}: back in the frames")
-            self._run[c] += gone
-            if c not in self._stale and self._run[c] >= self.params["stale_frames"]:
-                self._stale.add(c)
-                k = self._sync.min_cameras
-                what = (f"carving with {k} of {len(self.rig)}" if k < len(self.rig)
-                        else "frames are dropped")
-                self.get_logger().warning(f"camera {c}: missing from {self._run[c]} frames in "
-                                          f"a row; {what}")
+        """Log the cameras lost (missing from ``stale_frames`` closed frames in a row) or back."""
+        for ev in self.health.on_frames(frames, self._sync.missing_):
+            if ev.kind == "back":
+                self.get_logger().info(f"camera {ev.camera}: back in the frames")
+                continue
+            k = self._sync.min_cameras
+            what = (f"carving with {k} of {len(self.rig)}" if k < len(self.rig)
+                    else "frames are dropped")
+            self.get_logger().warning(f"camera {ev.camera}: missing from {ev.missing_run} "
+                                      f"frames in a row; {what}")
 
     def stats(self) -> dict:
         out = {"node": self.get_name(), "uptime_s": round(time.monotonic() - self._started, 1),
                "rig": None if self.rig is None else list(self.rig.names), "carved": self.carved,
-               "carve_ms": self._carve_ms.summary(), "latency_ms": self._latency_ms.summary()}
+               "ready": self.ready, "carve_ms": self._carve_ms.summary(),
+               "latency_ms": self._latency_ms.summary()}
         if self._sync is None:
             return out
         s = self._sync.stats()
-        out.update(partial=s["partial"], dropped=s["dropped"], pending=s["pending"])
-        now = time.monotonic_ns()
-        cams = {}
-        for c in self.rig.names:
-            arr = self._arrivals[c]
-            span = (arr[-1] - arr[0]) / 1e9 if len(arr) > 1 else 0.0
-            fresh = bool(arr) and now - arr[-1] < 2e9
-            cams[c] = {"rate_hz": round((len(arr) - 1) / span, 2) if span > 0 and fresh else 0.0,
-                       "received": self.received[c], "bad": self.bad[c],
-                       "missing": s["missing"][c], "late": s["late"][c],
-                       "repeated": s["repeated"][c], "backwards": s["backwards"][c]}
-        out["cameras"] = cams
+        out.update(partial=s["partial"], dropped=s["dropped"], pending=s["pending"],
+                   cameras=self.health.stats(time.monotonic_ns(), s))
         return out
 
     def _publish_status(self) -> None:
@@ -306,7 +308,7 @@ class Carver(Node):
         self._status.publish(self._string(data=json.dumps(s, sort_keys=True)))
         ready = self.rig is not None
         self._diagnostics.publish(diagnostics.array(self, diagnostics.carver_statuses(
-            s, self._last_stats, stale=self._stale if ready else (),
+            s, self._last_stats, stale=self.health.lost_ if ready else (),
             min_views=self._sync.min_cameras if ready else None,
             stale_frames=self.params["stale_frames"])))
         self._last_stats = s
