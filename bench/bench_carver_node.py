@@ -16,26 +16,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-DEMO = REPO / "bags" / "demo_09_12.mcap"
-CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of a process, from /proc/<pid>/stat."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _live import (DEMO, cpu_seconds, live_env, node_in_thread, start_node,  # noqa: E402
+                   start_publisher, stop, wait_ready, write_rig)
 
 
 def load_frames(bag, n):
@@ -49,13 +38,6 @@ def load_frames(bag, n):
         if len(frames) >= n:
             break
     return rig, frames
-
-
-def node_in_thread(name):
-    from voxpose_ros import runtime
-
-    spun = runtime.ThreadedNode(name)
-    return spun.node, spun.close
 
 
 # ---------------------------------------------------------------------- the publisher
@@ -111,12 +93,8 @@ def bench(args) -> int:
     from voxpose_ros import qos
     from voxpose_ros.convert import stamp_ns
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench_carver_"))
-    (tmp / "rig.yaml").write_text(BagReader(args.bag).rig_yaml())
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", str(150 + os.getpid() % 80)),
-               PYTHONUNBUFFERED="1", ROS_LOG_DIR=str(tmp / "log"))
-    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
+    tmp, env = live_env("bench_carver_")
+    rig_file = write_rig(args.bag, tmp)
     got, status = [], []
     node, close = node_in_thread("bench_receiver")
     node.create_subscription(VoxelGrid, "/voxels",
@@ -124,20 +102,13 @@ def bench(args) -> int:
                                                    m.occupied_count)), qos.stream_qos(100))
     node.create_subscription(String, "/voxpose/status", lambda m: status.append(m.data),
                              qos.stream_qos(10))
-    carver_log = open(tmp / "carver.log", "wb")
-    carver = subprocess.Popen([sys.executable, "-m", "voxpose_ros.carver", "--ros-args",
-                               "-p", f"rig_file:={tmp / 'rig.yaml'}",
-                               "-p", f"min_views:={args.min_views}",
-                               "-p", "summary_period:=0.0"],
-                              env=env, stdout=carver_log, stderr=subprocess.STDOUT, cwd=tmp)
-    pub = subprocess.Popen([sys.executable, __file__, "--publish", "--seconds",
-                            str(args.seconds), "--rate", str(args.rate), "--frames",
-                            str(args.frames), "--bag", str(args.bag)],
-                           env=env, stdout=subprocess.PIPE, text=True, cwd=tmp)
+    carver = start_node("voxpose_ros.carver", {"rig_file": rig_file,
+                                               "min_views": args.min_views,
+                                               "summary_period": 0.0}, env, tmp, "carver")
+    pub = start_publisher(args, env, tmp)
+    usage = None
     try:
-        ready = json.loads(pub.stdout.readline())
-        if "error" in ready:
-            print(ready["error"])
+        if not wait_ready(pub):
             return 1
         cpu0, wall0 = cpu_seconds(carver.pid), time.monotonic()
         result = json.loads(pub.stdout.readline())
@@ -150,8 +121,7 @@ def bench(args) -> int:
     finally:
         if pub.poll() is None:
             pub.kill()
-        carver.send_signal(signal.SIGINT)
-        _, _, usage = os.wait4(carver.pid, 0)
+        usage = stop(carver)
         close()
     sent, recv = result["sent"], len(got)
     lat = np.array([(r - s) / 1e6 for s, r, _ in got])
@@ -174,8 +144,9 @@ def bench(args) -> int:
     run = wall1 - wall0
     print(f"  carver CPU during the run: {cpu1 - cpu0:.2f} s over {run:.1f} s "
           f"({100 * (cpu1 - cpu0) / run:.0f} % of one core, "
-          f"{1e3 * (cpu1 - cpu0) / max(recv, 1):.1f} ms per frame); whole process "
-          f"(rusage): user {usage.ru_utime:.2f} s, system {usage.ru_stime:.2f} s")
+          f"{1e3 * (cpu1 - cpu0) / max(recv, 1):.1f} ms per frame)" + (
+              f"; whole process (rusage): user {usage.ru_utime:.2f} s, system "
+              f"{usage.ru_stime:.2f} s" if usage else ""))
     return 0
 
 

@@ -19,40 +19,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "bench"))
-DEMO = REPO / "bags" / "demo_09_12.mcap"
-
-from bench_carver_node import cpu_seconds, node_in_thread  # noqa: E402
-
-
-def start_node(module, params, env, tmp, name):
-    args = ["--ros-args"]
-    for k, v in params.items():
-        args += ["-p", f"{k}:={v}"]
-    log = open(tmp / f"{name}.log", "wb")
-    return subprocess.Popen([sys.executable, "-m", module, *args], env=env, stdout=log,
-                            stderr=subprocess.STDOUT, cwd=tmp)
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _live import (DEMO, cpu_seconds, live_env, node_in_thread, start_node,  # noqa: E402
+                   start_publisher, stop, wait_ready, write_rig)
 
 
 def bench(args) -> int:
@@ -60,16 +35,11 @@ def bench(args) -> int:
     from std_msgs.msg import String
     from voxpose_msgs.msg import VoxelGrid
 
-    from voxpose_core.bag import BagReader
     from voxpose_ros import qos
     from voxpose_ros.convert import stamp_ns
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
-    (tmp / "rig.yaml").write_text(BagReader(args.bag).rig_yaml())
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", str(150 + os.getpid() % 80)),
-               PYTHONUNBUFFERED="1", ROS_LOG_DIR=str(tmp / "log"))
-    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
+    tmp, env = live_env("bench_pipeline_")
+    rig_file = write_rig(args.bag, tmp)
     joint_states, voxels, status = [], [], {}
 
     def on_status(m):
@@ -86,7 +56,7 @@ def bench(args) -> int:
                              qos.stream_qos(100))
     node.create_subscription(String, "/voxpose/status", on_status, qos.stream_qos(20))
     procs = {
-        "carver": start_node("voxpose_ros.carver", {"rig_file": tmp / "rig.yaml",
+        "carver": start_node("voxpose_ros.carver", {"rig_file": rig_file,
                                                     "summary_period": 0.0}, env, tmp, "carver"),
         "estimator": start_node("voxpose_ros.estimator", {"queue_depth": args.queue_depth,
                                                           "summary_period": 0.0},
@@ -94,7 +64,7 @@ def bench(args) -> int:
     }
     end = time.monotonic() + 60
     while not (node.count_publishers("/joint_states") and node.count_subscribers("/voxels") >= 2
-               and "estimator" in status):
+               and all(status.get(n, {}).get("ready") for n in ("carver", "estimator"))):
         if time.monotonic() > end or any(p.poll() is not None for p in procs.values()):
             print(f"bench_pipeline_live: the nodes did not come up (logs in {tmp})")
             for p in procs.values():
@@ -102,15 +72,9 @@ def bench(args) -> int:
             close()
             return 1
         time.sleep(0.05)
-    pub = subprocess.Popen([sys.executable, str(REPO / "bench" / "bench_carver_node.py"),
-                            "--publish", "--seconds", str(args.seconds), "--rate",
-                            str(args.rate), "--frames", str(args.frames), "--bag", str(args.bag)],
-                           env=env, stdout=subprocess.PIPE, text=True, cwd=tmp)
-    procs["publisher"] = pub
+    pub = procs["publisher"] = start_publisher(args, env, tmp)
     try:
-        ready = json.loads(pub.stdout.readline())
-        if "error" in ready:
-            print(ready["error"])
+        if not wait_ready(pub):
             return 1
         pids = {n: p.pid for n, p in procs.items()} | {"receiver": os.getpid()}
         cpu0, wall0 = {n: cpu_seconds(pid) for n, pid in pids.items()}, time.monotonic()

@@ -1,0 +1,112 @@
+"""What the live benchmarks share: the environment, node processes, the synthetic cameras.
+
+- :func:`live_env` puts this process and its children on localhost discovery, a private ROS
+  domain (``ROS_DOMAIN_ID`` if set) and a log directory in the run's temporary directory.
+- :func:`start_node` / :func:`stop` run a node module (``python -m voxpose_ros.<node>``) with
+  ``-p`` parameters and its log in the temporary directory, and end it with SIGINT.
+- :func:`node_in_thread` is an rclpy node spun in a thread of this process (the receiver).
+- :func:`cpu_seconds` reads a process's user+sys time from ``/proc``.
+- :func:`start_publisher` runs ``bench_carver_node.py --publish``: the bundled bag's
+  silhouettes, pre-decoded and looped, at a rate, stamped with the wall-clock time of sending
+  (the capture stamp); :func:`wait_ready` reads its first line.
+- :func:`write_rig` writes the bag's rig to a file for the carver's ``rig_file``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+DEMO = REPO / "bags" / "demo_09_12.mcap"
+PUBLISHER = REPO / "bench" / "bench_carver_node.py"
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process, from /proc/<pid>/stat."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def live_env(prefix: str):
+    """A temporary directory and the environment of the run's processes (also applied to this
+    one, before rclpy starts)."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix))
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", str(150 + os.getpid() % 80)),
+               PYTHONUNBUFFERED="1", ROS_LOG_DIR=str(tmp / "log"))
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
+    return tmp, env
+
+
+def write_rig(bag, tmp: Path) -> Path:
+    from voxpose_core.bag import BagReader
+
+    path = tmp / "rig.yaml"
+    path.write_text(BagReader(str(bag)).rig_yaml())
+    return path
+
+
+def start_node(module: str, params: dict, env: dict, tmp: Path, name: str):
+    """``python -m module --ros-args -p k:=v ...``, output to ``tmp/<name>.log``."""
+    args = ["--ros-args"]
+    for k, v in params.items():
+        args += ["-p", f"{k}:={v}"]
+    log = open(tmp / f"{name}.log", "wb")
+    return subprocess.Popen([sys.executable, "-m", module, *args], env=env, stdout=log,
+                            stderr=subprocess.STDOUT, cwd=tmp)
+
+
+def stop(proc, timeout: float = 15.0):
+    """SIGINT, then SIGKILL after ``timeout`` s; returns the child's rusage (None if killed or
+    already reaped)."""
+    import time
+
+    if proc.returncode is not None:
+        return None
+    proc.send_signal(signal.SIGINT)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            return usage
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    return None
+
+
+def node_in_thread(name: str):
+    """(node, close) of an rclpy node spun in a daemon thread."""
+    from voxpose_ros import runtime
+
+    spun = runtime.ThreadedNode(name)
+    return spun.node, spun.close
+
+
+def start_publisher(args, env: dict, tmp: Path):
+    """The synthetic cameras (``bench_carver_node.py --publish``) with the run's ``seconds``,
+    ``rate``, ``frames`` and ``bag``; their JSON lines on stdout."""
+    return subprocess.Popen([sys.executable, str(PUBLISHER), "--publish", "--seconds",
+                             str(args.seconds), "--rate", str(args.rate), "--frames",
+                             str(args.frames), "--bag", str(args.bag)],
+                            env=env, stdout=subprocess.PIPE, text=True, cwd=tmp)
+
+
+def wait_ready(pub) -> bool:
+    """The publisher's first line: True once every camera has a subscriber."""
+    line = pub.stdout.readline()
+    ready = json.loads(line) if line else {"error": "the publisher ended"}
+    if "error" in ready:
+        print(ready["error"])
+        return False
+    return True
