@@ -23,7 +23,7 @@ from typing import Callable, Dict, Iterable, Iterator, Optional, Tuple
 import numpy as np
 
 from . import msgdefs, names
-from .errors import BagError
+from .errors import BagError, OutputError
 from .grid import VoxelGrid
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -32,6 +32,7 @@ ROS2_PROFILE = "ros2"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
+MAX_GRID_SIDE = 1 << 16  # voxels along one axis of a VoxelGrid; more is a damaged message
 SILHOUETTE_TOPIC_RE = re.compile(r"^/cameras/([A-Za-z0-9_]+)/silhouette$")
 _NS = 1_000_000_000
 _UNINDEXED = object()  # _read_summary: a valid footer without a summary section
@@ -81,11 +82,15 @@ def unpack_occupancy(data: bytes, shape: Tuple[int, int, int]) -> np.ndarray:
     BagError
         When ``data`` has not exactly ``ceil(nx*ny*nz / 8)`` bytes.
     """
-    n = int(np.prod(shape, dtype=np.int64))
+    shape = tuple(int(s) for s in shape)
+    if len(shape) != 3 or min(shape) < 0 or max(shape) > MAX_GRID_SIDE:
+        raise BagError(f"a grid of shape {shape} (three sizes in [0, {MAX_GRID_SIDE}] "
+                       f"expected)")
+    n = shape[0] * shape[1] * shape[2]  # Python ints: no int64 wrap-around for crafted sizes
     expected = (n + 7) // 8
     if len(data) != expected:
         raise BagError(f"occupancy has {len(data)} bytes, expected {expected} for a grid of "
-                       f"shape {tuple(shape)}")
+                       f"shape {shape}")
     bits = np.unpackbits(np.frombuffer(data, dtype=np.uint8), count=n, bitorder="big")
     return bits.reshape(shape).astype(bool)
 
@@ -160,24 +165,49 @@ class _FlushingFile:
 
     The MCAP writer writes only whole records (a chunk, its message indexes, an attachment,
     the summary), so pushing each write out means a crash loses at most the open chunk.
+
+    A write the OS refuses (disk full, I/O error) raises :class:`OutputError` naming the file,
+    and every later write is refused too: the file then ends with complete chunks and at most
+    one partial record, and never gets a footer (see :class:`BagWriter`).
     """
 
-    def __init__(self, path):
+    def __init__(self, path, name):
+        self.name = name
+        self.failed: Optional[str] = None
         self._f = open(path, "wb")
 
+    def _fail(self, e: OSError) -> OutputError:
+        self.failed = (f"{self.name}: cannot write: {e.strerror or e}; the bag is cut short "
+                       f"(unfinished, no summary)")
+        return OutputError(self.failed)
+
     def write(self, data) -> int:
-        n = self._f.write(data)
-        self._f.flush()
+        if self.failed:
+            raise OutputError(self.failed)
+        try:
+            n = self._f.write(data)
+            self._f.flush()
+        except OSError as e:
+            raise self._fail(e) from None
         return n
 
     def tell(self) -> int:
         return self._f.tell()
 
     def flush(self) -> None:
-        self._f.flush()
+        if self.failed:
+            raise OutputError(self.failed)
+        try:
+            self._f.flush()
+        except OSError as e:
+            raise self._fail(e) from None
 
     def close(self) -> None:
-        self._f.close()
+        try:
+            self._f.close()  # closes the descriptor even when the last flush fails
+        except OSError as e:
+            if not self.failed:
+                raise self._fail(e) from None
 
 
 # ---------------------------------------------------------------------- writer
@@ -201,7 +231,8 @@ class BagWriter:
     defaulting to the stamp.
     """
 
-    def __init__(self, path, chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd"):
+    def __init__(self, path, chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
+                 name=None):
         from mcap.writer import Writer
 
         try:
@@ -209,14 +240,19 @@ class BagWriter:
         except ImportError:  # pragma: no cover
             ros2_version = "?"
         self.path = Path(path)
+        self.name = Path(name) if name is not None else self.path  # in messages
+        kind = _compression(compression)
         try:
-            self._file = _FlushingFile(self.path)
+            self._file = _FlushingFile(self.path, self.name)
         except OSError as e:
-            raise BagError(f"{self.path}: cannot create bag: {e.strerror or e}") from None
-        self._writer = Writer(self._file, chunk_size=int(chunk_size),
-                              compression=_compression(compression))
-        self._writer.start(profile=ROS2_PROFILE,
-                           library=f"voxpose bag.py (mcap-ros2-support {ros2_version})")
+            raise OutputError(f"{self.name}: cannot create bag: {e.strerror or e}") from None
+        self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=kind)
+        try:
+            self._writer.start(profile=ROS2_PROFILE,
+                               library=f"voxpose bag.py (mcap-ros2-support {ros2_version})")
+        except OutputError:
+            self._file.close()
+            raise
         self._schemas: Dict[str, int] = {}
         self._encoders: Dict[str, Callable] = {}
         self._channels: Dict[str, Tuple[int, str]] = {}
@@ -230,15 +266,33 @@ class BagWriter:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @property
+    def failed(self) -> Optional[str]:
+        """Why a write failed (the bag is cut short), or None."""
+        return self._file.failed
+
     def close(self) -> None:
-        """Writes the summary and closes the file (idempotent)."""
+        """Writes the summary and closes the file (idempotent).
+
+        After a failed write (disk full) nothing more is written: the file keeps its complete
+        chunks and no footer, so every MCAP reader sees it as unfinished (``BagReader`` refuses
+        it unless ``recover=True``); a summary written after a lost chunk would make it look
+        complete.
+        """
         if self._closed:
             return
         self._closed = True
         try:
-            self._writer.finish()
+            if not self._file.failed:
+                self._writer.finish()
         finally:
             self._file.close()
+
+    def _check_open(self) -> None:
+        if self._file.failed:
+            raise OutputError(self._file.failed)
+        if self._closed:
+            raise BagError(f"{self.name}: bag writer is closed")
 
     # schemas and channels ---------------------------------------------------------------
     def _channel(self, topic: str, type_name: str, definition: Optional[str]) -> int:
@@ -247,17 +301,17 @@ class BagWriter:
         if topic in self._channels:
             channel_id, known = self._channels[topic]
             if known != type_name:
-                raise BagError(f"{self.path}: topic {topic} already carries {known}, "
+                raise BagError(f"{self.name}: topic {topic} already carries {known}, "
                                f"cannot write a {type_name}")
             return channel_id
         if not topic.startswith("/"):
-            raise BagError(f"{self.path}: topic {topic!r} must be absolute (start with '/')")
+            raise BagError(f"{self.name}: topic {topic!r} must be absolute (start with '/')")
         if type_name not in self._schemas:
             text = definition if definition is not None else msgdefs.full_definition(type_name)
             try:
                 encoders = serialize_dynamic(type_name, text)
             except Exception as e:
-                raise BagError(f"{self.path}: cannot parse the definition of {type_name}: "
+                raise BagError(f"{self.name}: cannot parse the definition of {type_name}: "
                                f"{e}") from None
             self._encoders[type_name] = encoders[type_name]
             self._schemas[type_name] = self._writer.register_schema(
@@ -290,13 +344,12 @@ class BagWriter:
         stamp_ns : int
             Default log and publish time.
         """
-        if self._closed:
-            raise BagError(f"{self.path}: bag writer is closed")
+        self._check_open()
         channel_id = self._channel(topic, type_name, definition)
         try:
             data = self._encoders[type_name](plain_fields(msg))
         except Exception as e:
-            raise BagError(f"{self.path}: topic {topic}: cannot encode {type_name}: {e}") from None
+            raise BagError(f"{self.name}: topic {topic}: cannot encode {type_name}: {e}") from None
         log_time = int(stamp_ns if log_time_ns is None else log_time_ns)
         publish_time = log_time if publish_time_ns is None else int(publish_time_ns)
         seq = self._sequence[topic] = self._sequence[topic] + 1
@@ -311,8 +364,7 @@ class BagWriter:
 
         ``definition`` is the full ros2msg text for a type whose definition is not bundled.
         """
-        if self._closed:
-            raise BagError(f"{self.path}: bag writer is closed")
+        self._check_open()
         channel_id = self._channel(topic, type_name, definition)
         log_time = int(log_time_ns)
         publish_time = log_time if publish_time_ns is None else int(publish_time_ns)
@@ -323,8 +375,9 @@ class BagWriter:
     # attachments --------------------------------------------------------------------------
     def add_rig(self, rig_yaml_text: str, log_time_ns: int = 0) -> None:
         """Attach the rig file as ``rig.yaml`` (media type ``application/yaml``)."""
+        self._check_open()
         if not isinstance(rig_yaml_text, str):
-            raise BagError(f"{self.path}: the rig attachment must be YAML text, "
+            raise BagError(f"{self.name}: the rig attachment must be YAML text, "
                            f"got {type(rig_yaml_text).__name__}")
         self._writer.add_attachment(create_time=0, log_time=int(log_time_ns),
                                     name=names.RIG_ATTACHMENT, media_type=RIG_MEDIA_TYPE,
@@ -343,7 +396,7 @@ class BagWriter:
         if img.dtype == bool:
             img = img.astype(np.uint8) * np.uint8(255)
         if img.ndim != 2 or img.dtype != np.uint8:
-            raise BagError(f"{self.path}: topic {topic}: image must be uint8 (H, W) mono8, "
+            raise BagError(f"{self.name}: topic {topic}: image must be uint8 (H, W) mono8, "
                            f"got {img.dtype} {img.shape}")
         h, w = img.shape
         msg = {"header": header(stamp_ns, frame_id), "height": h, "width": w,
@@ -362,7 +415,7 @@ class BagWriter:
         joint_names = [str(n) for n in joint_names]
         pos = np.asarray(positions, dtype=np.float64).ravel()
         if pos.size != len(joint_names):
-            raise BagError(f"{self.path}: topic {topic}: {len(joint_names)} joint names but "
+            raise BagError(f"{self.name}: topic {topic}: {len(joint_names)} joint names but "
                            f"{pos.size} positions")
         msg = {"header": header(stamp_ns, frame_id), "name": joint_names,
                "position": pos.tolist(), "velocity": [], "effort": []}
@@ -373,7 +426,7 @@ class BagWriter:
         """Write points (N, 3) as a ``geometry_msgs/msg/PoseArray`` with identity orientations."""
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3:
-            raise BagError(f"{self.path}: topic {topic}: points must have shape (N, 3), "
+            raise BagError(f"{self.name}: topic {topic}: points must have shape (N, 3), "
                            f"got {pts.shape}")
         poses = [{"position": {"x": x, "y": y, "z": z},
                   "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
@@ -445,6 +498,8 @@ def decode_joint_state(msg, where: str, order: Tuple[str, ...] = names.ANGLE_NAM
     if len(msg_names) != pos.size:
         raise BagError(f"{where}: field 'name' has {len(msg_names)} entries but field "
                        f"'position' {pos.size}")
+    if not np.all(np.isfinite(pos)):
+        raise BagError(f"{where}: field 'position' holds non-finite values")
     index = {n: i for i, n in enumerate(msg_names)}
     missing = [n for n in order if n not in index]
     if missing:
@@ -458,8 +513,11 @@ def decode_points(msg, where: str, expected: Optional[int] = None) -> np.ndarray
     poses = _field(msg, "poses", where)
     if expected is not None and len(poses) != expected:
         raise BagError(f"{where}: field 'poses' has {len(poses)} entries, expected {expected}")
-    return np.array([(p.position.x, p.position.y, p.position.z) for p in poses],
-                    dtype=np.float64).reshape(-1, 3)
+    pts = np.array([(p.position.x, p.position.y, p.position.z) for p in poses],
+                   dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(pts)):
+        raise BagError(f"{where}: field 'poses' holds non-finite positions")
+    return pts
 
 
 def decode_voxel_grid(msg, where: str) -> VoxelGrid:
@@ -475,9 +533,12 @@ def decode_voxel_grid(msg, where: str) -> VoxelGrid:
                        f"{int(np.count_nonzero(occ))} set bits")
     o = _field(msg, "origin", where)
     size = float(_field(msg, "voxel_size", where))
-    if not size > 0:
-        raise BagError(f"{where}: field 'voxel_size' is {size}, must be positive")
-    return VoxelGrid(origin=(o.x, o.y, o.z), voxel_size=size, occupancy=occ)
+    if not (size > 0 and np.isfinite(size)):
+        raise BagError(f"{where}: field 'voxel_size' is {size}, must be positive and finite")
+    origin = (float(o.x), float(o.y), float(o.z))
+    if not np.all(np.isfinite(origin)):
+        raise BagError(f"{where}: field 'origin' is {origin}, must be finite")
+    return VoxelGrid(origin=origin, voxel_size=size, occupancy=occ)
 
 
 def message_stamp(msg, log_time: int) -> int:

@@ -320,7 +320,10 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
         raise BVHError(f"{path}: no MOTION section")
     head = text[:m.start()]
     head_lines = head.split("\n")
-    skeleton = _Parser(path, head_lines).parse()
+    try:
+        skeleton = _Parser(path, head_lines).parse()
+    except RecursionError:
+        raise BVHError(f"{path}: the HIERARCHY nests joints too deeply") from None
     rest = text[m.end():]
     # Line numbers: the MOTION line is len(head_lines); the next lines follow.
     motion_line = len(head_lines)

@@ -23,3 +23,7 @@ class BagError(VoxposeError):
 
 class ModelError(VoxposeError):
     """A model file of the wrong version, with missing arrays, or damaged."""
+
+
+class OutputError(VoxposeError):
+    """An output file that cannot be created or written (unwritable path, disk full)."""

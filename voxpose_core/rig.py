@@ -39,6 +39,8 @@ CAMERA_KEYS = ("name", "width", "height", "K", "D", "R", "t")
 # A rotation read from a file with ~9 significant digits is orthonormal to ~1e-9; hand-written
 # ones with 6 decimals to ~1e-6. 1e-5 accepts both and still catches a scaled or sheared matrix.
 ORTHONORMAL_TOL = 1e-5
+MAX_IMAGE_SIZE = 1 << 16  # pixels a side; a larger "size" is a damaged or crafted file
+MAX_RIG_BYTES = 16 << 20  # a rig of a hundred cameras is ~100 kB
 
 
 # ---------------------------------------------------------------------------------- validation
@@ -52,6 +54,8 @@ def _where(source: str, index: int | None, name: str | None, field: str | None) 
 
 
 def _fail(source, index, name, field, problem) -> RigError:
+    if len(problem) > 300:  # a crafted file's values are quoted, not dumped
+        problem = problem[:300] + " ..."
     return RigError(f"{_where(source, index, name, field)}: {problem}")
 
 
@@ -64,7 +68,12 @@ def _numbers(value, n: int, source, index, name, field) -> np.ndarray:
             raise _fail(source, index, name, field, f"expected a list of {n} numbers, got {value!r}")
         flat = []
         stack = list(value)
+        budget = 4 * n + 16  # YAML aliases can nest a list in itself or blow it up 9**8 times
         while stack:  # flatten nested lists (a 3x3 written as rows)
+            budget -= 1
+            if budget < 0 or len(flat) > n:
+                raise _fail(source, index, name, field, f"expected a list of {n} numbers, got "
+                            f"a longer or deeper nesting")
             v = stack.pop(0)
             if isinstance(v, (list, tuple)):
                 stack[0:0] = list(v)
@@ -73,8 +82,9 @@ def _numbers(value, n: int, source, index, name, field) -> np.ndarray:
                 raise _fail(source, index, name, field, f"not a number: {v!r}")
             try:
                 flat.append(float(v))  # a YAML 1.2 writer's "1e-05" reaches us as a string
-            except (TypeError, ValueError):
-                raise _fail(source, index, name, field, f"not a number: {v!r}") from None
+            except (TypeError, ValueError, OverflowError):
+                raise _fail(source, index, name, field,
+                            f"not a number: {str(v)[:40]!r}") from None
         arr = np.asarray(flat, dtype=np.float64)
     arr = np.asarray(arr, dtype=np.float64).ravel()
     if arr.size != n:
@@ -91,6 +101,9 @@ def _size(value, source, index, name, field) -> int:
         raise _fail(source, index, name, field, f"expected a positive integer, got {value!r}")
     if not value > 0:
         raise _fail(source, index, name, field, f"must be positive, got {value!r}")
+    if value > MAX_IMAGE_SIZE:
+        raise _fail(source, index, name, field, f"{str(value)[:40]} pixels is not an image size "
+                    f"(at most {MAX_IMAGE_SIZE})")
     return int(value)
 
 
@@ -277,9 +290,11 @@ def rig_from_yaml_text(text: str, source: str = "<rig.yaml>") -> Rig:
     import yaml
 
     try:
-        data = yaml.safe_load(text)
+        data = yaml.safe_load(text)  # plain data only: no tags that construct objects
     except yaml.YAMLError as e:
         raise RigError(f"{source}: not valid YAML: {' '.join(str(e).split())}") from None
+    except RecursionError:
+        raise RigError(f"{source}: not a voxpose-rig/1 file: nested too deeply") from None
     return rig_from_dict(data, source)
 
 
@@ -287,7 +302,11 @@ def load_rig(path) -> Rig:
     """Read and validate a ``voxpose-rig/1`` file."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_RIG_BYTES + 1)  # not all of /dev/zero
+        if len(raw) > MAX_RIG_BYTES:
+            raise RigError(f"{path}: larger than {MAX_RIG_BYTES >> 20} MB: not a rig file")
+        text = raw.decode("utf-8")
     except OSError as e:
         raise RigError(f"{path}: cannot read the rig file: {e.strerror or e}") from None
     except UnicodeDecodeError:

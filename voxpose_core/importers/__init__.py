@@ -53,7 +53,7 @@ def detect_format(path) -> str:
     if not path.is_file():
         raise RigError(f"{path}: no such file or directory")
     head = _head(path)
-    if "voxpose-rig/1" in head:
+    if "voxpose-rig/" in head:  # another version too: the rig loader names the version
         return "voxpose"
     if ros_camera_info.EXTRINSICS_FORMAT in head:
         return "ros"
@@ -66,7 +66,9 @@ def detect_format(path) -> str:
         return "pose2sim"
     if "camera_matrix" in head:
         return "ros_intrinsics"
-    raise RigError(f"{path}: unknown calibration format")
+    raise RigError(f"{path}: unknown calibration format (not voxpose-rig/1, "
+                   f"voxpose-extrinsics/1 with ROS camera YAML, OpenCV FileStorage or Pose2Sim "
+                   f"TOML)")
 
 
 def load_any_rig(path, **kw) -> Rig:
