@@ -351,18 +351,22 @@ class PoseEstimator:
         t = self.template()
         arrays.update({"template_names": np.array(t.names), "template_parents": t.parents,
                        "template_offsets": t.offsets})
+        from .outputs import atomic_output
+
         path = Path(path)
-        tmp = path.with_name(path.name + ".partial.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
+        with atomic_output(path) as tmp:  # disk full: an OutputError, no half-written model
+            with open(tmp, "wb") as f:  # a file object: savez adds no .npz to the name
+                np.savez_compressed(f, **arrays)
         return path
 
     @classmethod
     def load(cls, path=None) -> "PoseEstimator":
-        """Read and validate a model file; any problem is a ModelError naming the file."""
-        from .mvrvm import MVRVM
-        from .pose_pca import PosePCA
+        """Read and validate a model file; any problem is a ModelError naming the file.
 
+        Beyond the format, version and arrays, a model whose arrays hold non-finite numbers, or
+        disagree in shape so that it cannot estimate a built-in test grid (a damaged or crafted
+        file), is refused here rather than failing on the first frame.
+        """
         path = Path(path) if path else DEFAULT_MODEL
         if not path.is_file():
             raise ModelError(f"{path}: no such model file")
@@ -371,6 +375,25 @@ class PoseEstimator:
                 a = {k: z[k] for k in z.files}
         except Exception as exc:  # zipfile, CRC, pickle refused, truncated ...
             raise ModelError(f"{path}: not a readable model file ({type(exc).__name__}: {exc})")
+        try:
+            est = cls._from_arrays(path, a)
+            for k, v in a.items():
+                if v.dtype.kind in "fc" and not np.all(np.isfinite(v)):
+                    raise ModelError(f"{path}: array {k!r} holds non-finite numbers")
+            angles, joints = est.predict(_self_test_grid())
+            if not (np.all(np.isfinite(angles)) and np.all(np.isfinite(joints))):
+                raise ModelError(f"{path}: invalid model (non-finite estimate of a test grid)")
+        except ModelError:
+            raise
+        except Exception as exc:
+            raise ModelError(f"{path}: invalid model ({type(exc).__name__}: {exc})") from None
+        return est
+
+    @classmethod
+    def _from_arrays(cls, path, a) -> "PoseEstimator":
+        from .mvrvm import MVRVM
+        from .pose_pca import PosePCA
+
         if str(a.get("format", "")) != MODEL_FORMAT:
             raise ModelError(f"{path}: not a {MODEL_FORMAT} file")
         if "version" not in a or int(a["version"]) != MODEL_VERSION:
@@ -403,6 +426,20 @@ class PoseEstimator:
             raise ModelError(f"{path}: skeleton template is not the canonical CMU skeleton")
         est.source_ = str(path)
         return est
+
+
+def _self_test_grid():
+    """A crude standing figure (trunk, arms out, legs) at l = 1.74 m / 58: what
+    :meth:`PoseEstimator.load` estimates to check a model's arrays fit together."""
+    from .grid import VoxelGrid
+
+    occ = np.zeros((20, 40, 58), dtype=bool)
+    occ[7:13, 15:25, 26:50] = True   # trunk
+    occ[8:12, 18:22, 50:57] = True   # head
+    occ[8:12, 2:38, 44:48] = True    # arms
+    occ[8:12, 15:19, 0:26] = True    # legs
+    occ[8:12, 21:25, 0:26] = True
+    return VoxelGrid((0.0, -0.6, 0.0), 0.03, occ)
 
 
 def _stack(observations):
@@ -729,7 +766,10 @@ def load_config_file(path) -> EstimatorConfig:
 
 
 def run_train(args) -> int:
+    from .outputs import check_output
+
     cfg = load_config_file(args.config)
+    check_output(args.out)  # before the training, not after it
     est = train_from_bags(args.bag, cfg)
     out = est.save(args.out)
     print(f"voxpose train: wrote {out} ({out.stat().st_size / 1e6:.1f} MB) in "
@@ -751,16 +791,15 @@ def estimate_bag(est: PoseEstimator, path):
 
 def run_estimate(args) -> int:
     from .bag import BagWriter
+    from .outputs import atomic_output, check_output
 
     est = PoseEstimator.load(args.model)
+    out = check_output(args.out)
     b, angles, joints, t = estimate_bag(est, args.bag)
-    out = Path(args.out)
-    tmp = out.with_name(out.name + ".partial")
-    with BagWriter(str(tmp)) as w:
+    with atomic_output(out) as tmp, BagWriter(str(tmp), name=out) as w:
         for s, a, j in zip(b.stamps, angles, joints):
             w.write_joint_state(names.JOINT_STATES_TOPIC, int(s), names.ANGLE_NAMES, a)
             w.write_pose_array(names.JOINTS_TOPIC, int(s), j, frame_id=names.WORLD_FRAME)
-    tmp.replace(out)
     n = len(b.stamps)
     print(f"voxpose estimate: {n} frames of {args.bag} -> {out} "
           f"({n / (t['observe_s'] + t['regress_s']):.0f} frames/s)")

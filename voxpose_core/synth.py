@@ -128,9 +128,11 @@ def synthesize(bvh, out, rig, height=1.75, fps=30.0, frames=None, noise=None, se
     from .motion import load_motion
     from .noise import apply_noise, parse_noise_spec
     from .render import SilhouetteRenderer
+    from .outputs import atomic_output, check_output
     from .rig import rig_to_yaml_text
 
     t0 = time.perf_counter()
+    out = check_output(out, make_parents=True)  # an unwritable output: refused before rendering
     motion = load_motion(str(bvh), fps=fps, height=height)
     if frames is not None:
         a, b = frames
@@ -161,12 +163,10 @@ def synthesize(bvh, out, rig, height=1.75, fps=30.0, frames=None, noise=None, se
     t_render = 0.0
     n = motion.n_frames
     period_ns = int(round(1e9 / fps))
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
     bar = _progress(n, f"synth {out.name}", progress)
-    try:
-        with BagWriter(str(tmp)) as bag:
+    # only a finished bag carries the requested name; a failed one (disk full) is removed
+    with atomic_output(out) as tmp:
+        with BagWriter(str(tmp), name=out) as bag:
             bag.add_rig(rig_to_yaml_text(rig))
             for f in range(n):
                 stamp = start_ns + f * period_ns
@@ -185,10 +185,6 @@ def synthesize(bvh, out, rig, height=1.75, fps=30.0, frames=None, noise=None, se
                                      frame_id=names.WORLD_FRAME)
                 bar.update(1)
         bar.close()
-    except BaseException:
-        tmp.unlink(missing_ok=True)  # never leave a half-written bag behind
-        raise
-    tmp.replace(out)  # only a finished bag carries the requested name
     total = time.perf_counter() - t0
     return {
         "bag": str(out), "frames": n, "cameras": len(cams), "fps": fps, "height": height,
