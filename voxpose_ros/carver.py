@@ -188,11 +188,16 @@ class Carver(Node):
         self._bad_logged = {}
         self._busy_ns = self._last_image_ns = 0
         self.rig = rig
+        self._stamps = convert.StampWatch(self.get_logger(), rig.names, int(p["slop_ms"] * 1e6))
+        image = runtime.message_class(IMAGE_TYPE)
         for cam in rig:
             topic = names.silhouette_topic(cam.name)
-            self._subs[topic] = self.create_subscription(
-                runtime.message_class(IMAGE_TYPE), topic,
-                lambda msg, cam=cam, topic=topic: self._on_image(cam, topic, msg), self._qos)
+            self._subs[topic] = self.create_subscription(image, topic, convert.checked_callback(
+                IMAGE_TYPE, topic, lambda m, cam=cam, topic=topic: self._on_image(cam, topic, m),
+                lambda e, cam=cam: self._log_bad(cam.name, f"{e}; image skipped")),
+                self._qos, raw=True)  # raw: garbage CDR is reported, not dropped unseen
+            self._subs[names.camera_info_topic(cam.name)] = convert.watch_camera_info(
+                self, cam, self._qos)
         self.ready = True
         self.get_logger().info(f"ready: carving {n} cameras ({', '.join(rig.names)}) from "
                                f"{source}; min_views {k} of {n}; tables built in "
@@ -208,6 +213,7 @@ class Carver(Node):
             self._log_bad(cam.name, f"{e}; image skipped")
             return
         stamp = convert.stamp_ns(msg.header.stamp)
+        self._stamps.check(cam.name, topic, stamp)  # repeats, backwards, never matching: logged
         self.health.on_image(cam.name, now)
         self._last_image_ns = now
         self._carve(self._sync.add(cam.name, stamp, sil, self._sync_now()))

@@ -114,8 +114,10 @@ class Estimator(Node):
         self._est.predict(warmup_grid(self._est.config.divisions))
         self.warmup_ms = (time.perf_counter() - t0) * 1e3
         self.ready = True
-        self.create_subscription(runtime.message_class(VOXEL_GRID_TYPE), names.VOXELS_TOPIC,
-                                 self._on_voxels, sub_qos)
+        self.create_subscription(  # raw: garbage CDR is reported, not dropped unseen
+            runtime.message_class(VOXEL_GRID_TYPE), names.VOXELS_TOPIC, convert.checked_callback(
+                VOXEL_GRID_TYPE, names.VOXELS_TOPIC, self._on_voxels, self._on_undecodable),
+            sub_qos, raw=True)
         self.create_timer(p["status_period"], self._publish_status)
         if p["summary_period"] > 0:
             self.create_timer(p["summary_period"], self._log_summary)
@@ -135,6 +137,11 @@ class Estimator(Node):
                 self.skipped += 1
             self._mailbox.append(msg)
             self._cv.notify()
+
+    def _on_undecodable(self, error) -> None:
+        with self._cv:
+            self.bad += 1
+        self._log_bad(str(error))
 
     def _work(self) -> None:
         while True:
