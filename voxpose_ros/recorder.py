@@ -9,6 +9,13 @@ installed ``.msg`` files composed the same way). The rig on the latched ``/rig``
 The bag is finished (summary and footer) on SIGINT/SIGTERM after taking the messages already
 received; after a SIGKILL the file holds every finished chunk (``BagReader(..., recover=True)``).
 
+An output that cannot be created (a missing or read-only directory) is one error line and exit
+code 2 at start. A write that fails later (disk full, I/O error) is one error line naming the
+file and the problem; the recorder then stops writing and exits with code 1. The file keeps the
+chunks written before the failure and never gets its summary and footer, so it cannot pass for
+a complete recording: MCAP readers report it as truncated (``BagReader`` refuses it, naming
+``recover=True``, which reads it up to its last complete chunk).
+
 Parameters: ``output``, ``topics`` (empty: every contract topic, cameras as they appear),
 ``chunk_size``, ``compression``, ``reliability``, ``qos_depth``, ``discovery_period``,
 ``rig_file``. See ``config/recorder.yaml``.
@@ -25,7 +32,7 @@ from rclpy.node import Node
 
 from voxpose_core import msgdefs, names
 from voxpose_core.bag import DEFAULT_CHUNK_SIZE, BagWriter
-from voxpose_core.errors import BagError
+from voxpose_core.errors import BagError, OutputError
 
 from . import qos, runtime
 
@@ -118,7 +125,8 @@ class Recorder(Node):
         self._check(p)
         self.params = p
         self._writer = BagWriter(p["output"], chunk_size=p["chunk_size"],
-                                 compression=p["compression"])  # BagError: clear, at start
+                                 compression=p["compression"])  # OutputError: clear, at start
+        self._failed = None
         self._qos = qos.subscription_qos(p["reliability"], p["qos_depth"])
         self._subs = {}
         self._with_info = runtime.executor_kind() != "events"
@@ -224,8 +232,18 @@ class Recorder(Node):
         try:
             self._writer.write_raw(topic, type_name, data, received, sent, definition=definition)
             self.counts[topic] += 1
+        except OutputError as e:
+            self._stop_writing(e)
         except BagError as e:
             self.get_logger().error(f"topic {topic}: {e}")
+
+    def _stop_writing(self, e: OutputError) -> None:
+        """A failed write (disk full): one error, nothing more written, exit code 1."""
+        if self._failed is None:
+            self._failed = str(e)
+            self.get_logger().error(f"{e}; recording stopped")
+            self.close()
+            runtime.request_exit(self, 1)
 
     def _on_rig(self, msg) -> None:
         self._attach_rig(msg.data, source=qos.RIG_TOPIC)
@@ -237,17 +255,26 @@ class Recorder(Node):
             self._writer.add_rig(text, log_time_ns=self.get_clock().now().nanoseconds)
             self._rig_text = text
             self.get_logger().info(f"attached the rig from {source} as {names.RIG_ATTACHMENT}")
+        except OutputError as e:
+            self._stop_writing(e)
         except BagError as e:
             self.get_logger().error(f"{source}: {e}")
 
     def close(self) -> None:
-        """Finish the bag: summary and footer (idempotent)."""
+        """Finish the bag: summary and footer (idempotent). After a failed write, or when the
+        summary cannot be written, the file is closed unfinished (``OutputError`` from the
+        latter: ``run_node`` logs it and exits 1)."""
         if self._closed:
             return
         self._closed = True
         self._writer.close()
         n = sum(self.counts.values())
         busy = sum(1 for c in self.counts.values() if c)
+        if self._failed:
+            self.get_logger().warning(f"{self.params['output']} is unfinished: {n} messages "
+                                      f"were taken before the failure; those in its complete "
+                                      f"chunks read back with BagReader(recover=True)")
+            return
         self.get_logger().info(f"wrote {n} messages on {busy} topics to {self.params['output']}")
         if self._rig_text is None:
             self.get_logger().warning(f"no rig received on {qos.RIG_TOPIC}: the bag has no "
