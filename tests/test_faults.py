@@ -274,10 +274,8 @@ def test_killed_estimator_is_restarted_and_carver_and_recorder_go_on(camera_fram
                        timeout=60, what="carver, estimator and recorder on the graph")
         got = lambda: set(stamps_of(probe.got[names.JOINT_STATES_TOPIC]))  # noqa: E731
         # warm-up: the first carve builds the lookup tables, and the endpoints the probe does
-        # not see (estimator -> recorder, carver -> recorder) finish matching
-        w = cams.send(5, rate=15.0)
-        probe.wait_for(lambda: set(w) <= got() and set(w) & recorded(), timeout=30,
-                       what="the warm-up JointStates, seen and recorded")
+        # not see (estimator -> recorder, carver -> recorder) match
+        w = resume(cams, got, recorded, "no JointState recorded at the start")
         a = cams.send(20, rate=15.0)
         probe.wait_for(lambda: set(a) <= got(), what="the JointStates of the first frames")
 
@@ -286,12 +284,7 @@ def test_killed_estimator_is_restarted_and_carver_and_recorder_go_on(camera_fram
         b = cams.send(10, rate=15.0)  # the estimator is down (restart_delay 0.5 s + start-up)
         probe.wait_for(lambda: any(t > killed_at + 0.2 for t, _ in status_log), timeout=60,
                        what="the restarted estimator's status")
-        c = []  # until JointStates come out again, to the probe and into the recording
-        end = time.monotonic() + 30
-        while not (set(c) & got() and set(c) & recorded()) and time.monotonic() < end:
-            c += cams.send(3, rate=15.0)
-            time.sleep(0.2)
-        assert set(c) & got() and set(c) & recorded(), "no JointState after the restart"
+        c = resume(cams, got, recorded, "no JointState recorded after the restart")
         d = cams.send(20, rate=15.0)
         probe.wait_for(lambda: set(d) <= got(), what="the JointStates after the restart")
         time.sleep(0.5)  # the recorder takes the last messages
@@ -320,6 +313,17 @@ def test_killed_estimator_is_restarted_and_carver_and_recorder_go_on(camera_fram
     assert b[0] not in joint_states  # the gap is real: no estimator at that moment
     assert len(joint_states) == len(set(joint_states)) < len(w + sent)
     assert joint_states == sorted(joint_states)
+
+
+def resume(cams, got, recorded, what, timeout=40.0) -> list:
+    """Frames sent, 3 at a time, until JointStates of them reach the probe and the recording
+    (the estimator may be starting, or its endpoints still matching)."""
+    sent, end = [], time.monotonic() + timeout
+    while not (set(sent) & got() and set(sent) & recorded()):
+        assert time.monotonic() < end, what
+        sent += cams.send(3, rate=15.0)
+        time.sleep(0.2)
+    return sent
 
 
 # ---------------------------------------------------------------------- the recorder dies

@@ -3,11 +3,13 @@
 Namespace A (10.77.0.1/24) runs the player and the carver, namespace B (10.77.0.2/24) the
 estimator and the recorder; each has only its loopback and its end of the veth, no route out,
 so nothing can leave the machine. Every process uses ``config/fastdds_multihost.xml`` (UDPv4
-only, large socket buffers) with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and
+with large socket buffers between hosts, shared memory within one) with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and
 ``ROS_STATIC_PEERS`` = the other namespace's address (docs/DEPLOYMENT.md). Checked: every frame
 of a 12-frame cut of the demo bag comes out of B's recorder as one VoxelGrid and one JointState
 with the frame's stamp, and the bytes really crossed the veth (its counters hold at least the
-recorded /voxels payload).
+recorded /voxels payload, twice: the estimator and the recorder): shared memory is not used
+across the namespaces.
 
 Skipped, with the reason, when not root or when network namespaces or veth pairs cannot be
 made (CI containers).
@@ -141,7 +143,7 @@ def test_pipeline_across_namespaces_gives_every_frame_as_a_joint_state(netns, tm
               "summary_period:=0.0")
         start("estimator", "b", "voxpose_ros.estimator", "queue_depth:=1000",
               "summary_period:=0.0")
-        start("recorder", "b", "voxpose_ros.recorder", f"output:={out}",
+        start("recorder", "b", "voxpose_ros.recorder", f"output:={out}", 
               f"topics:=[{names.VOXELS_TOPIC},{names.JOINT_STATES_TOPIC},"
               f"{names.GT_JOINT_STATES_TOPIC}]")
         watcher = start("watcher", "b", None, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
@@ -168,7 +170,7 @@ def test_pipeline_across_namespaces_gives_every_frame_as_a_joint_state(netns, tm
                 break
             seen += [json.loads(line)["js"]] if '"js"' in line else []
         assert player.wait(timeout=30) == 0
-        time.sleep(0.5)  # the recorder takes the last ones
+        time.sleep(0.5)  # the recorder takes the last ones (it and the estimator share B)
     finally:
         for name in ("player", "carver", "estimator", "recorder", "watcher"):  # upstream first
             p = procs.get(name)
@@ -194,6 +196,7 @@ def test_pipeline_across_namespaces_gives_every_frame_as_a_joint_state(netns, tm
     voxels = [s for s, _g in reader.voxel_grids(names.VOXELS_TOPIC)]
     joint_states = list(reader.joint_states(names.JOINT_STATES_TOPIC)[0])
     truth = list(reader.joint_states(names.GT_JOINT_STATES_TOPIC)[0])
+    print("DEBUG", len(voxels), len(joint_states), len(truth))
     assert voxels == frames and joint_states == frames and truth == frames
     payload = sum(len(d) for t, _ty, _l, _p, d in reader.raw_messages([names.VOXELS_TOPIC]))
     sent = after["tx"] - before["tx"]
