@@ -194,9 +194,9 @@ def bench(args) -> int:
           f"{c.get('dropped')}, estimator skipped {e.get('skipped')} (overload, newest kept), "
           f"wire {sent - carved - (c.get('dropped') or 0)} + "
           f"{carved - (e.get('received') or 0)}")
+    moved = bytes1 - bytes0
     print(f"  output rate {out / max(run_s, 1e-9):.1f} JointStates/s; veth A->B "
-          f"{(bytes1 - bytes0) / run_s / 1e6:.2f} MB/s ({(bytes1 - bytes0) / max(sent, 1) / 1e3:.0f}"
-          f" KB a frame)")
+          f"{moved / run_s / 1e6:.2f} MB/s ({moved / max(sent, 1) / 1e3:.0f} KB a frame)")
     if len(lat):
         print(f"  latency capture -> /joint_states receipt: median {np.median(lat):.0f} ms, p99 "
               f"{np.percentile(lat, 99):.0f} ms, max {lat.max():.0f} ms (all frames)")
