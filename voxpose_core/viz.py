@@ -78,3 +78,77 @@ def save_strip(path, grids: Sequence, skeletons: Sequence[dict] = (), titles=Non
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def render_bag(bag, model=None, out="quicklook.png", n_panels=5, frames=None):
+    """Quick look: ``n_panels`` evenly spaced frames of a bag, carved (l = h/60) and estimated
+    with a model, the voxels with the estimated (red) and, when the bag has it, the true
+    (green) skeleton overlaid, as one PNG strip. ``frames``: (first, stop) frame range."""
+    from .bag import BagReader
+    from .carve import AdaptiveCarver
+    from .pipeline import PoseEstimator
+    from .rig import capture_volume
+
+    est = PoseEstimator.load(model)
+    reader = BagReader(str(bag), require_rig=False)
+    rig = reader.rig()
+    carver = AdaptiveCarver(list(rig), capture_volume(rig), divisions=est.config.divisions)
+    first, stop = frames if frames else (0, None)
+    done = []
+    for i, fr in enumerate(reader.frames()):
+        if stop is not None and i >= stop:
+            break
+        if i < first or any(c.name not in fr.silhouettes for c in rig):
+            continue
+        grid = carver.carve([fr.silhouettes[c.name] for c in rig])  # every frame: it tracks
+        done.append((i, grid, fr.gt_joints))
+    done = [d for d in done if d[1].count]
+    if not done:
+        raise ValueError(f"{bag}: no frame could be carved")
+    picks = np.unique(np.linspace(0, len(done) - 1, n_panels).round().astype(int))
+    grids, skel, titles = [], [], []
+    for p in picks:
+        i, grid, gt = done[p]
+        _, joints = est.predict(grid)
+        panel = {"estimate": (joints, "crimson")}
+        if gt is not None:
+            panel["truth"] = (gt, "forestgreen")
+            err = 1e3 * float(np.mean(np.linalg.norm(joints - gt, axis=-1)))
+            titles.append(f"frame {i}: {err:.0f} mm")
+        else:
+            titles.append(f"frame {i}")
+        grids.append(grid)
+        skel.append(panel)
+    return save_strip(str(out), grids, skel, titles=titles)
+
+
+def main(argv=None) -> int:
+    """``python -m voxpose_core.viz --bag B.mcap [--model M.npz] --out F.png``."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m voxpose_core.viz",
+                                description="voxels with estimated and true skeletons, as PNG")
+    p.add_argument("--bag", required=True)
+    p.add_argument("--model", default=None, help="default: the bundled model")
+    p.add_argument("--out", required=True)
+    p.add_argument("--panels", type=int, default=5)
+    p.add_argument("--frames", default=None, help="A:B, a frame range")
+    a = p.parse_args(argv)
+    fr = None
+    if a.frames:
+        lo, _, hi = a.frames.partition(":")
+        fr = (int(lo or 0), int(hi) if hi else None)
+    from .errors import VoxposeError
+
+    try:
+        out = render_bag(a.bag, a.model, a.out, n_panels=a.panels, frames=fr)
+    except (VoxposeError, ValueError, OSError) as exc:
+        print(f"viz: {exc}", file=sys.stderr)
+        return 2
+    print(f"viz: wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
