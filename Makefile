@@ -3,7 +3,7 @@
 VENV ?= .venv
 STAMP := $(VENV)/.voxpose-installed
 
-.PHONY: demo test setup bench dataset model clean-venv
+.PHONY: demo test setup bench dataset model experiments experiments-quick clean-venv
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh scripts/build_msgs.sh $(wildcard msgs_schema/msg/*.msg)
 	bash scripts/bootstrap.sh $(VENV)
@@ -31,6 +31,13 @@ dataset: $(STAMP)
 model: dataset
 	$(VENV)/bin/voxpose train --bag build/dataset/train/*.mcap \
 	  --config experiments/default_model.yaml --out voxpose_core/data/models/default.npz
+
+# Every table and figure of docs/EXPERIMENTS.md (<= 60 min; cached in build/experiments/cache).
+experiments: $(STAMP)
+	$(VENV)/bin/python -m experiments.run
+
+experiments-quick: $(STAMP)
+	$(VENV)/bin/python -m experiments.run --quick
 
 clean-venv:
 	rm -rf $(VENV)

@@ -1,0 +1,1 @@
+"""The experiment harness of issue 5 (experiments/run.py)."""

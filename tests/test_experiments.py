@@ -1,0 +1,96 @@
+"""The experiment harness's pure helpers (experiments/common.py): cache keys, the cache,
+aggregation and the Table 1 columns. Fast: no bags, no models."""
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments.common import (ANGLE_AXES, Cache, config_key, file_fingerprint,
+                                frame_weighted_mean, joint_error, pct_worse, pooled,
+                                source_fingerprint, stride_indices, table1_row)
+from voxpose_core.metrics import mean_rms_deg
+from voxpose_core.names import ANGLE_NAMES
+
+
+def test_config_key_stable_and_order_free():
+    a = {"n_r": 4, "r_max_factor": 1 / 3, "div": (4, 5, 10)}
+    b = {"div": [4, 5, 10], "r_max_factor": 1 / 3, "n_r": 4}  # other order, list for tuple
+    assert config_key(a) == config_key(b)
+    assert config_key(a, "x") != config_key("x", a)  # part order matters
+    assert config_key(dict(a, n_r=5)) != config_key(a)
+    assert config_key({"k": np.int64(3)}) == config_key({"k": 3})
+    assert len(config_key(a)) == 16 and config_key(a, length=8) == config_key(a)[:8]
+
+
+def test_file_and_source_fingerprints(tmp_path):
+    p = tmp_path / "a.py"
+    p.write_text("x = 1\n")
+    f1, s1 = file_fingerprint(p), source_fingerprint([p])
+    assert f1["name"] == "a.py" and f1["size"] == 6
+    p.write_text("x = 22\n")
+    assert file_fingerprint(p) != f1
+    assert source_fingerprint([p]) != s1
+
+
+def test_cache_json_or_computes_once(tmp_path):
+    c = Cache(tmp_path / "cache")
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"v": np.float64(1.5), "t": (1, 2)}
+
+    k = config_key("x")
+    assert c.json_or("res", k, compute) == {"v": 1.5, "t": [1, 2]}
+    assert c.json_or("res", k, compute) == {"v": 1.5, "t": [1, 2]}
+    assert len(calls) == 1 and c.hits == 1 and c.misses == 1
+    assert json.loads(c.path("res", k, "json").read_text())["v"] == 1.5
+    assert not list((tmp_path / "cache" / "res").glob("*.partial"))
+
+
+def _metrics(frames, value, heading):
+    per = {n: value for n in ANGLE_NAMES}
+    return {"frames": frames, "mean_rms_deg": value, "heading_rms_deg": heading,
+            "per_joint_rms_deg": per, "mpjpe_mm": 10.0 * value}
+
+
+def test_frame_weighted_mean():
+    m = frame_weighted_mean([_metrics(100, 2.0, 1.0), _metrics(300, 6.0, 5.0)])
+    assert m["frames"] == 400
+    assert m["mean_rms_deg"] == pytest.approx(5.0)
+    assert m["heading_rms_deg"] == pytest.approx(4.0)
+    assert m["mpjpe_mm"] == pytest.approx(50.0)
+    assert m["per_joint_rms_deg"]["left_hip_x"] == pytest.approx(5.0)
+    with pytest.raises(ValueError):
+        frame_weighted_mean([])
+
+
+def test_pooled_is_rms_over_all_frames():
+    rng = np.random.default_rng(0)
+    true = rng.uniform(-1, 1, (30, 42))
+    est = true + np.radians(rng.normal(0, 3, (30, 42)))
+    parts = [{"est": est[:10], "true": true[:10]}, {"est": est[10:], "true": true[10:]}]
+    got = pooled(parts, lambda e, t, ej, tj: (mean_rms_deg(e, t), ej))
+    assert got[0] == pytest.approx(mean_rms_deg(est, true))
+    assert got[1] is None  # no joints in the parts
+
+
+def test_table1_columns():
+    per = {n: 1.0 for n in ANGLE_NAMES}
+    per.update({f"left_shoulder_{a}": v for a, v in zip(ANGLE_AXES, (3.0, 6.0, 9.0))})
+    m = {"frames": 5, "mean_rms_deg": 2.0, "heading_rms_deg": 7.0, "per_joint_rms_deg": per,
+         "mpjpe_mm": 80.0}
+    r = table1_row(m)
+    assert r["left_shoulder"] == pytest.approx(6.0) == joint_error(per, "left_shoulder")
+    assert r["right_hip"] == pytest.approx(1.0)
+    assert (r["full_body"], r["heading"], r["frames"]) == (2.0, 7.0, 5)
+
+
+def test_pct_worse_and_strides():
+    assert pct_worse(11.5, 10.0) == pytest.approx(15.0)
+    assert pct_worse(9.0, 10.0) == pytest.approx(-10.0)
+    assert stride_indices(10, 4).tolist() == [0, 4, 8]
+    assert stride_indices(10, 4, 1).tolist() == [1, 5, 9]
+    with pytest.raises(ValueError):
+        stride_indices(10, 0)
