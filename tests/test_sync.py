@@ -103,6 +103,30 @@ def test_flush_closes_everything():
     assert [f.stamp_ns for f in out] == [1, 2] and s.pending == 0
 
 
+def test_report_dropped_gives_the_dropped_frames_in_their_place():
+    s = StampSynchronizer(CAMS, timeout_ns=10**12, report_dropped=True)
+    out = feed(s, [("cam0", 1, 0), ("cam1", 1, 0),            # frame 1 lacks cam2
+                   ("cam0", 2, 0), ("cam0", 3, 0),            # frame 2 has cam0 only
+                   ("cam1", 3, 0), ("cam2", 3, 0)])           # frame 3 complete: closes 1, 2
+    assert [(f.stamp_ns, f.dropped, f.present, f.missing, f.items) for f in out] == [
+        (1, True, ("cam0", "cam1"), ("cam2",), {}),
+        (2, True, ("cam0",), ("cam1", "cam2"), {}),
+        (3, False, CAMS, (), {c: (c, 3) for c in CAMS})]
+    assert s.emitted_ == 1 and s.dropped_ == 2 and s.partial_ == 0
+    s.add("cam0", 4, "x", 0)
+    (fr,) = s.poll(10**12)  # a timed out frame too
+    assert fr.dropped and fr.present == ("cam0",) and s.dropped_ == 3
+    s.add("cam1", 5, "y", 0)
+    (fr,) = s.flush()
+    assert fr.dropped and fr.stamp_ns == 5 and fr.missing == ("cam0", "cam2")
+    # without report_dropped (the default) the same messages give the complete frame only
+    d = StampSynchronizer(CAMS, timeout_ns=10**12)
+    out = feed(d, [("cam0", 1, 0), ("cam1", 1, 0), ("cam0", 2, 0), ("cam0", 3, 0),
+                   ("cam1", 3, 0), ("cam2", 3, 0)])
+    assert [(f.stamp_ns, f.dropped, f.present) for f in out] == [(3, False, CAMS)]
+    assert d.dropped_ == 2 and d.missing_ == {"cam0": 0, "cam1": 1, "cam2": 2}
+
+
 # ---------------------------------------------------------------------- properties
 @st.composite
 def camera_streams(draw, n_cams=3, max_frames=25):
@@ -146,6 +170,42 @@ def test_every_complete_set_emitted_exactly_once(streams, k):
     assert s.dropped_ == sum(1 for cams in have.values() if 0 < len(cams) < k)
     assert s.missing_ == {c: sum(1 for cams in have.values() if cams and c not in cams)
                           for c in range(3)}
+
+
+@settings(max_examples=150, deadline=None)
+@given(camera_streams(), st.integers(1, 3), st.integers(0, 2))
+def test_report_dropped_gives_every_closed_frame_once_in_stamp_order(streams, k, poll_every):
+    """With report_dropped every frame that opened comes out once, in stamp order, whatever the
+    interleaving: the dropped ones (fewer than k) flagged and empty, their cameras in
+    ``present``; the frames to use are the same as without report_dropped."""
+    n_frames, jitter, delivered, order = streams
+    kw = dict(slop_ns=2 * jitter * MS, timeout_ns=10**15, min_cameras=k,
+              max_pending=n_frames + 1)
+    s, plain = StampSynchronizer(range(3), report_dropped=True, **kw), StampSynchronizer(
+        range(3), **kw)
+    out, used = [], []
+    for i, (c, stamp, f) in enumerate(order):
+        out += s.add(c, stamp, (c, f), now_ns=i)
+        used += plain.add(c, stamp, (c, f), now_ns=i)
+        if poll_every and i % poll_every == 0:
+            out += s.poll(i)
+            used += plain.poll(i)
+    out += s.flush()
+    used += plain.flush()
+    have = {f: {c for c in range(3) if f in delivered[c]} for f in range(n_frames)}
+    opened = [f for f in range(n_frames) if have[f]]
+    assert len(out) == len(opened)
+    stamps = [fr.stamp_ns for fr in out]
+    assert stamps == sorted(set(stamps))
+    for fr, f in zip(out, opened):
+        assert set(fr.present) == have[f] and set(fr.missing) == set(range(3)) - have[f]
+        assert fr.dropped == (len(have[f]) < k)
+        assert fr.items == ({} if fr.dropped else {c: (c, f) for c in have[f]})
+    assert [(fr.stamp_ns, fr.items) for fr in out if not fr.dropped] == [
+        (fr.stamp_ns, fr.items) for fr in used]
+    assert sum(fr.dropped for fr in out) == s.dropped_ == plain.dropped_
+    assert s.missing_ == plain.missing_ == {c: sum(c in fr.missing for fr in out)
+                                            for c in range(3)}
 
 
 @settings(max_examples=200, deadline=None)

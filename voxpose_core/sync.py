@@ -15,7 +15,12 @@ one we want; this one is:
   already sent a later stamp: a camera's messages arrive in order), or ``timeout_ns`` after its
   first message, or when more than ``max_pending`` frames are open (the oldest goes);
 - a message for a frame already closed (late), a second message of one camera for one frame
-  (repeated) and a stamp older than that camera's newest (backwards) are counted, per camera.
+  (repeated) and a stamp older than that camera's newest (backwards) are counted, per camera;
+- with ``report_dropped=True`` the dropped frames are given out too, in their place in stamp
+  order among the others, flagged ``dropped`` and without items (their stamp and the cameras
+  they had): a consumer that follows the cameras frame by frame (e.g.
+  :class:`~voxpose_core.camera_health.CameraHealth`) then sees every closed frame, whatever
+  batches they come in.
 
 Memory is bounded: at most ``max_pending`` open frames of at most ``len(cameras)`` items.
 """
@@ -35,14 +40,26 @@ class SyncedFrame:
     stamp_ns : int
         The frame's reference stamp (the stamp of its first message).
     items : dict
-        Camera -> the item given to :meth:`StampSynchronizer.add`.
+        Camera -> the item given to :meth:`StampSynchronizer.add` (empty for a dropped frame).
     missing : tuple
         Cameras absent from the frame (empty for a complete frame), in ``cameras`` order.
+    dropped : bool
+        A frame closed with fewer than ``min_cameras`` cameras, given out only by a
+        synchronizer made with ``report_dropped=True``: not to be used, only to be counted.
+    present : tuple
+        Cameras the frame had, in ``cameras`` order (for a dropped frame too); by default the
+        keys of ``items``.
     """
 
     stamp_ns: int
     items: Dict[Hashable, object]
     missing: Tuple[Hashable, ...] = ()
+    dropped: bool = False
+    present: Optional[Tuple[Hashable, ...]] = None
+
+    def __post_init__(self):
+        if self.present is None:
+            self.present = tuple(self.items)
 
     @property
     def complete(self) -> bool:
@@ -72,11 +89,14 @@ class StampSynchronizer:
         all of them, i.e. incomplete frames are dropped.
     max_pending : int
         Largest number of open frames; the oldest is closed when a message opens one more.
+    report_dropped : bool
+        Give out the dropped frames too (``dropped=True``, no items), in stamp order among the
+        others; default False: only the frames to use are given out.
 
     Attributes
     ----------
     emitted_ : int
-        Frames given out (complete or partial).
+        Frames given out to be used (complete or partial; not the dropped ones).
     partial_ : int
         Of those, frames given out with fewer than all cameras.
     dropped_ : int
@@ -92,7 +112,8 @@ class StampSynchronizer:
     """
 
     def __init__(self, cameras: Iterable[Hashable], slop_ns: int = 0, timeout_ns: int = 10**9,
-                 min_cameras: Optional[int] = None, max_pending: int = 32):
+                 min_cameras: Optional[int] = None, max_pending: int = 32,
+                 report_dropped: bool = False):
         self.cameras = tuple(cameras)
         if not self.cameras:
             raise ValueError("StampSynchronizer needs at least one camera")
@@ -111,6 +132,7 @@ class StampSynchronizer:
         self.max_pending = int(max_pending)
         if self.max_pending < 1:
             raise ValueError(f"max_pending must be >= 1, got {max_pending}")
+        self.report_dropped = bool(report_dropped)
         self._known = set(self.cameras)
         self._open: List[_Open] = []  # sorted by stamp_ns
         self._last: Dict[Hashable, Optional[int]] = {c: None for c in self.cameras}
@@ -128,7 +150,8 @@ class StampSynchronizer:
         return len(self._open)
 
     def add(self, camera: Hashable, stamp_ns: int, item, now_ns: int) -> List[SyncedFrame]:
-        """Add one camera's message; returns the frames closed by it (oldest first).
+        """Add one camera's message; returns the frames closed by it (oldest first; the dropped
+        ones among them only with ``report_dropped``).
 
         Raises
         ------
@@ -193,7 +216,8 @@ class StampSynchronizer:
         self._open.insert(i, fr)
 
     def _close_oldest(self) -> Optional[SyncedFrame]:
-        """Close the oldest open frame: the frame to emit, or None when it is dropped."""
+        """Close the oldest open frame: the frame to give out, or None when it is dropped (and
+        dropped frames are not reported)."""
         fr = self._open.pop(0)
         self._closed_up_to = fr.stamp_ns  # frames close in stamp order
         missing = tuple(c for c in self.cameras if c not in fr.items)
@@ -202,7 +226,10 @@ class StampSynchronizer:
                 self.missing_[c] += 1
             if len(fr.items) < self.min_cameras:
                 self.dropped_ += 1
-                return None
+                if not self.report_dropped:
+                    return None
+                present = tuple(c for c in self.cameras if c in fr.items)
+                return SyncedFrame(fr.stamp_ns, {}, missing, dropped=True, present=present)
             self.partial_ += 1
         self.emitted_ += 1
         items = {c: fr.items[c] for c in self.cameras if c in fr.items}
