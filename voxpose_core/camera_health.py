@@ -2,15 +2,21 @@
 
 The carver node's bookkeeping, beside :class:`~voxpose_core.sync.StampSynchronizer`: the node
 tells :class:`CameraHealth` of every image it receives (or refuses) and of every batch of frames
-the synchronizer closes; it gets back the cameras that were lost or came back, to log.
+the synchronizer closes (made with ``report_dropped=True``, so that the dropped frames are in
+the batches too); it gets back the cameras that were lost or came back, to log.
 
-- A camera is **lost** when it is missing from ``stale_frames`` closed frames in a row: a
-  camera that stops is missing from every frame the synchronizer closes after its timeout
-  (counted in stamp order on closed frames, not on arrival times: behind a long carve the
-  cameras' backlogs drain at different paces). When every camera stops no frame closes; their
-  rates fall to 0 after ``silent_ns``.
-- A lost camera is **back** as soon as it is in a closed frame again; nothing restarts, the
-  synchronizer carves k of n meanwhile when ``min_cameras`` allows.
+The frames are followed one by one in stamp order (the order the synchronizer closes them in),
+so the events do not depend on how the frames were batched: one frame at a time or a backlog
+of frames closed by one message (behind a long carve) give the same events in the same order.
+
+- A camera is **lost** at the ``stale_frames``-th closed frame in a row without it (complete,
+  partial or dropped): a camera that stops is missing from every frame the synchronizer closes
+  after its timeout (counted in stamp order on closed frames, not on arrival times: behind a
+  long carve the cameras' backlogs drain at different paces). When every camera stops no frame
+  closes; their rates fall to 0 after ``silent_ns``.
+- A lost camera is **back** at the next closed frame that has it; nothing restarts, the
+  synchronizer carves k of n meanwhile when ``min_cameras`` allows. An outage that starts and
+  ends within one batch gives its ``lost`` and then its ``back``.
 - Per camera: images received, bad (refused by the caller's checks), the arrival rate over the
   last ``rate_window`` images (0 once silent for ``silent_ns``), and the synchronizer's own
   counts (missing, late, repeated, backwards) merged into :meth:`stats`.
@@ -30,12 +36,14 @@ class HealthEvent:
     """A change of a camera's state: ``kind`` is ``"lost"`` or ``"back"``.
 
     ``missing_run`` is the number of closed frames in a row that lacked the camera when it was
-    lost (0 for ``back``).
+    lost (``stale_frames``; 0 for ``back``); ``stamp_ns`` is the stamp of the frame that made
+    the change (the ``stale_frames``-th frame without it, or the first one with it again).
     """
 
     camera: Hashable
     kind: str
     missing_run: int = 0
+    stamp_ns: Optional[int] = None
 
 
 class CameraHealth:
@@ -98,40 +106,58 @@ class CameraHealth:
         self._check(camera)
         self.bad_[camera] += 1
 
-    def on_frames(self, frames, missing_counts: Dict[Hashable, int]) -> List[HealthEvent]:
-        """Frames just closed by the synchronizer, and its ``missing_`` counts after them.
+    def on_frames(self, frames, missing_counts: Optional[Dict[Hashable, int]] = None
+                  ) -> List[HealthEvent]:
+        """Frames just closed by the synchronizer, dropped ones included, in stamp order.
 
-        ``missing_counts`` counts the dropped frames too (which are never given out), so the
-        run of frames without a camera includes them.
+        Parameters
+        ----------
+        frames : sequence of SyncedFrame
+            Every frame the synchronizer closed since the last call, as it gave them out (a
+            :class:`~voxpose_core.sync.StampSynchronizer` made with ``report_dropped=True``);
+            only their ``missing`` cameras are read.
+        missing_counts : dict, optional
+            The synchronizer's ``missing_`` counts after these frames: when given, checked
+            against the frames (a frame closed but not handed over would make the runs wrong).
 
         Returns
         -------
         list of HealthEvent
-            Cameras back in the frames, then cameras lost, in rig order.
-        """
-        back, lost = [], []
-        for c in self.cameras:
-            gone = int(missing_counts[c]) - self._missing_seen[c]
-            self._missing_seen[c] = int(missing_counts[c])
-            with_c = [i for i, fr in enumerate(frames) if c in fr.items]
-            if with_c:
-                # frames close oldest first and a frame closes the older ones before it, so
-                # the run is what came after its newest frame with this camera
-                self._run[c] = sum(1 for fr in frames[with_c[-1] + 1:] if c not in fr.items)
-                if c in self.lost_:
-                    self.lost_.discard(c)
-                    self.recoveries_[c] += 1
-                    back.append(HealthEvent(c, "back"))
-            else:
-                self._run[c] += gone
-            if c not in self.lost_ and self._run[c] >= self.stale_frames:
-                lost.append(self._lose(c, self._run[c]))
-        return back + lost
+            In the order of the frames that made them (within one frame, in rig order).
 
-    def _lose(self, c, run: int) -> HealthEvent:
-        self.lost_.add(c)
-        self.losses_[c] += 1
-        return HealthEvent(c, "lost", run)
+        Raises
+        ------
+        ValueError
+            When ``missing_counts`` counts frames without a camera that are not in ``frames``
+            (the synchronizer does not report its dropped frames, or a batch was skipped).
+        """
+        frames = list(frames)
+        if missing_counts is not None:
+            for c in self.cameras:
+                counted = int(missing_counts[c]) - self._missing_seen[c]
+                seen = sum(1 for fr in frames if c in fr.missing)
+                if counted != seen:
+                    raise ValueError(
+                        f"camera {c!r}: the synchronizer counts {counted} closed frames without "
+                        f"it since the last call, the frames given have {seen}: give every "
+                        f"frame closed (a StampSynchronizer with report_dropped=True)")
+            self._missing_seen = {c: int(missing_counts[c]) for c in self.cameras}
+        events = []
+        for fr in frames:
+            for c in self.cameras:
+                if c in fr.missing:
+                    self._run[c] += 1
+                    if c not in self.lost_ and self._run[c] >= self.stale_frames:
+                        self.lost_.add(c)
+                        self.losses_[c] += 1
+                        events.append(HealthEvent(c, "lost", self._run[c], fr.stamp_ns))
+                else:
+                    self._run[c] = 0
+                    if c in self.lost_:
+                        self.lost_.discard(c)
+                        self.recoveries_[c] += 1
+                        events.append(HealthEvent(c, "back", 0, fr.stamp_ns))
+        return events
 
     # ------------------------------------------------------------------ outputs
     def rate_hz(self, camera: Hashable, now_ns: int) -> float:

@@ -181,7 +181,8 @@ class Carver(Node):
         self._carver = AdaptiveCarver(list(rig), capture_volume(rig), outside=p["outside"],
                                       min_views=None if k == n else k)
         self._sync = StampSynchronizer(rig.names, slop_ns=int(p["slop_ms"] * 1e6),
-                                       timeout_ns=int(p["timeout_ms"] * 1e6), min_cameras=k)
+                                       timeout_ns=int(p["timeout_ms"] * 1e6), min_cameras=k,
+                                       report_dropped=True)  # CameraHealth sees every frame
         self._empty = {c.name: np.zeros((c.height, c.width), np.uint8) for c in rig}
         self._carver.carve([self._empty[c] for c in rig.names])  # warm-up: no subject, no state
         self.health = CameraHealth(rig.names, stale_frames=p["stale_frames"])
@@ -249,8 +250,12 @@ class Carver(Node):
             self._busy_ns += int((time.perf_counter() - t0) * 1e9)
 
     def _carve(self, frames) -> None:
+        """Carve and publish the frames to use; all of them (dropped ones too) go to
+        CameraHealth first."""
         self._track(frames)
         for fr in frames:
+            if fr.dropped:
+                continue
             sils = [fr.items.get(c, self._empty[c]) for c in self.rig.names]
             t0 = time.perf_counter()
             try:
@@ -286,7 +291,8 @@ class Carver(Node):
                                         f"contract says {IMAGE_TYPE}; those are not received")
 
     def _track(self, frames) -> None:
-        """Log the cameras lost (missing from ``stale_frames`` closed frames in a row) or back."""
+        """Log the cameras lost (missing from ``stale_frames`` closed frames in a row) or back,
+        in the order of the frames (dropped ones included) that made them."""
         for ev in self.health.on_frames(frames, self._sync.missing_):
             if ev.kind == "back":
                 self.get_logger().info(f"camera {ev.camera}: back in the frames")
