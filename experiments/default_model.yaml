@@ -1,6 +1,10 @@
 # The bundled default model: `make model` (experiments/split.yaml, 104 training bags).
 # Paper defaults for everything else (pipeline.EstimatorConfig): K = 200, R_max = h/3,
-# 4 x 5 x 10 bins, 90 % pose variance. Kernel widths below are multiples of the median
+# 4 x 5 x 10 bins -- except the pose variance (eq. 1): 90 % keeps M = 13 components, whose
+# reconstruction alone costs 5.32 deg mean RMS on the test trials (`python -m experiments.bounds`),
+# more than the target; 98 % (M = 29) costs 2.27. Measured: validation 10.88 -> 10.66 deg,
+# test 10.07 -> 9.88. Kernel widths below are multiples of the median
 # distance between feature vectors; the best is chosen on held-out training trials.
 width_factors: [0.5, 0.75]
 max_train_frames: 3000
+pose_variance: 0.98
