@@ -131,6 +131,7 @@ class Recorder(Node):
         self._subs = {}
         self._with_info = runtime.executor_kind() != "events"
         self.counts = {}
+        self._last_log = {}  # topic -> log time of its last message (ns)
         self._rig_text = None
         self._closed = False
         if p["rig_file"]:
@@ -229,6 +230,12 @@ class Recorder(Node):
             return
         received = int(info.get("received_timestamp") or 0) or self.get_clock().now().nanoseconds
         sent = int(info.get("source_timestamp") or 0) or received
+        # Readers sort by log time, and a topic's messages come in order, but a resent one (a
+        # NACKed sample, e.g. the first of a writer that matched us late, as a restarted
+        # node's) was received after the later ones that DDS held back for it: never log a
+        # message before the topic's previous one.
+        received = max(received, self._last_log.get(topic, received))
+        self._last_log[topic] = received
         try:
             self._writer.write_raw(topic, type_name, data, received, sent, definition=definition)
             self.counts[topic] += 1
