@@ -227,7 +227,10 @@ def test_killed_estimator_is_restarted_and_carver_and_recorder_go_on(camera_fram
     quiet = {"summary_period": 0.0, "status_period": 0.25}
     config = {"stop_timeout": 10.0, "env": {"OPENBLAS_NUM_THREADS": "1"}, "nodes": [
         {"name": "carver", "module": "voxpose_ros.carver", "restart": "never",
-         "parameters": {"rig_file": str(rig_file), "queue_depth": 100, **quiet}},
+         # timeout_ms: a frame waits for its last camera (the test's publisher is not
+         # real-time on a loaded machine) instead of being dropped: every frame is carved
+         "parameters": {"rig_file": str(rig_file), "queue_depth": 100, "timeout_ms": 3000.0,
+                        **quiet}},
         {"name": "estimator", "module": "voxpose_ros.estimator", "restart": "on-failure",
          "max_restarts": 1, "restart_delay": 0.5,
          "parameters": {"queue_depth": 1000, **quiet}},
@@ -245,15 +248,16 @@ def test_killed_estimator_is_restarted_and_carver_and_recorder_go_on(camera_fram
         else None, 50)
     cams = Cameras(probe, rig, frames)
 
-    def recorded() -> set:
-        """The JointState stamps in the recording so far (its finished chunks)."""
+    def recorded() -> dict:
+        """Topic -> the stamps of /voxels and /joint_states in the recording so far (its
+        finished chunks)."""
+        topics = (names.VOXELS_TOPIC, names.JOINT_STATES_TOPIC)
         try:
             r = BagReader(out, recover=True, require_rig=False)
-            if names.JOINT_STATES_TOPIC not in r.topics():
-                return set()
-            return set(int(s) for s in r.joint_states(names.JOINT_STATES_TOPIC)[0])
+            return {t: set(s for _t, s, _m in r.messages([t])) if t in r.topics() else set()
+                    for t in topics}
         except (OSError, BagError):  # not created yet, or no header yet
-            return set()
+            return {t: set() for t in topics}
 
     env = {**node_env(tmp_path), "PYTHONPATH": str(REPO)}
     launch_log = tmp_path / "launch.log"
@@ -274,8 +278,12 @@ def test_killed_estimator_is_restarted_and_carver_and_recorder_go_on(camera_fram
                        timeout=60, what="carver, estimator and recorder on the graph")
         got = lambda: set(stamps_of(probe.got[names.JOINT_STATES_TOPIC]))  # noqa: E731
         # warm-up: the first carve builds the lookup tables, and the endpoints the probe does
-        # not see (estimator -> recorder, carver -> recorder) match
-        w = resume(cams, got, recorded, "no JointState recorded at the start")
+        # not see (estimator -> recorder, carver -> recorder) match: the count_subscribers
+        # above only says that the recorder's subscriptions exist, not that the carver's and
+        # estimator's writers know them, so frames are sent until both topics of them are in
+        # the recording (then every later message is delivered: reliable, volatile)
+        w = resume(cams, got, recorded, "no /voxels and JointState recorded at the start",
+                   topics=(names.VOXELS_TOPIC, names.JOINT_STATES_TOPIC))
         a = cams.send(20, rate=15.0)
         probe.wait_for(lambda: set(a) <= got(), what="the JointStates of the first frames")
 
@@ -312,14 +320,20 @@ def test_killed_estimator_is_restarted_and_carver_and_recorder_go_on(camera_fram
     assert set(a) <= set(joint_states) and set(d) <= set(joint_states)  # before and after
     assert b[0] not in joint_states  # the gap is real: no estimator at that moment
     assert len(joint_states) == len(set(joint_states)) < len(w + sent)
+    # in stamp order across the restart: each estimator publishes in stamp order, and the
+    # recorder logs a topic's messages in the order it takes them (a NACKed, resent first
+    # message of the restarted estimator is not logged before the ones after it)
     assert joint_states == sorted(joint_states)
 
 
-def resume(cams, got, recorded, what, timeout=40.0) -> list:
-    """Frames sent, 3 at a time, until JointStates of them reach the probe and the recording
-    (the estimator may be starting, or its endpoints still matching)."""
+def resume(cams, got, recorded, what, topics=(names.JOINT_STATES_TOPIC,),
+           timeout=40.0) -> list:
+    """Frames sent, 3 at a time, until JointStates of them reach the probe and messages of
+    them on every topic of ``topics`` reach the recording (the estimator may be starting, or
+    endpoints still matching)."""
     sent, end = [], time.monotonic() + timeout
-    while not (set(sent) & got() and set(sent) & recorded()):
+    while not (set(sent) & got() and all(set(sent) & s for t, s in recorded().items()
+                                          if t in topics)):
         assert time.monotonic() < end, what
         sent += cams.send(3, rate=15.0)
         time.sleep(0.2)
