@@ -31,9 +31,12 @@ def figures(R, fig_dir):
     out = {}
     # Figure 4: three panels as the paper's
     sw = R["sweeps"]
-    fig, axs = plt.subplots(1, 3, figsize=(12, 3.6), dpi=90)
-    for ax, axis, xl in zip(axs, ("r_max_factor", "divisions", "n_components"),
-                            ("R_max / h", "3DSC divisions N_r x N_e x N_a", "K (MPPCA components)")):
+    axes_ = [("r_max_factor", "R_max / h"), ("divisions", "3DSC divisions N_r x N_e x N_a"),
+             ("n_components", "K (MPPCA components)"),
+             ("voxel_divisions", "voxel resolution h / l (trained and tested)")]
+    axes_ = [a for a in axes_ if any(s["axis"] == a[0] for s in sw)]
+    fig, axs = plt.subplots(1, len(axes_), figsize=(4 * len(axes_), 3.6), dpi=90)
+    for ax, (axis, xl) in zip(axs, axes_):
         pts = [s for s in sw if s["axis"] == axis]
         if axis == "divisions":
             xs = np.arange(len(pts))
@@ -48,7 +51,8 @@ def figures(R, fig_dir):
         if axis == "n_components":
             ax.set_xscale("log")
     axs[0].legend(fontsize=8)
-    fig.suptitle("Figure 4 (ours): validation error against R_max, the 3DSC divisions and K", fontsize=10)
+    fig.suptitle("Figure 4 (ours): validation error against R_max, the 3DSC divisions, K "
+                 "(and the voxel resolution)", fontsize=10)
     fig.tight_layout()
     out["figure4"] = fig_dir / "figure4_sweeps.png"
     fig.savefig(out["figure4"])
@@ -106,18 +110,20 @@ def figures(R, fig_dir):
 
     # speed: growth with resolution, cameras, training-set size
     fig, axs = plt.subplots(1, 3, figsize=(12, 3.4), dpi=90)
-    axs[0].plot([float(v["label"]) for v in dv], [v["ms_per_frame"]["carve"] for v in dv], "o-", label="carve")
-    axs[0].plot([float(v["label"]) for v in dv], [v["ms_per_frame"]["describe"] for v in dv], "s-", label="describe (3DSC)")
-    axs[0].set_xlabel("divisions")
+    gr = R["speed"].get("growth")
+    if gr:
+        xd = [float(r["divisions"]) for r in gr["divisions"]]
+        axs[0].plot(xd, [r["carve_ms"] for r in gr["divisions"]], "o-", label="carve")
+        axs[0].plot(xd, [r["describe_ms"] for r in gr["divisions"]], "s-", label="describe (3DSC)")
+        xc = [r["cameras"] for r in gr["cameras"]]
+        axs[1].plot(xc, [r["carve_ms"] for r in gr["cameras"]], "o-", label="carve")
+        axs[1].plot(xc, [r["describe_ms"] for r in gr["cameras"]], "s-", label="describe")
+        axs[1].legend(fontsize=8)
+    axs[0].set_xlabel("divisions (h / l)")
     axs[0].set_ylabel("ms per frame (median)")
     axs[0].legend(fontsize=8)
-    rv = sorted([v for v in V if v["group"] == "rig" and "distortion" not in v["label"]],
-                key=lambda v: v.get("n_cameras", 0))
-    axs[1].plot([v.get("n_cameras", 0) for v in rv], [v["ms_per_frame"]["carve"] for v in rv], "o")
-    for v in rv:
-        axs[1].annotate(v["label"][:14], (v.get("n_cameras", 0), v["ms_per_frame"]["carve"]), fontsize=6)
-    axs[1].set_xlabel("cameras")
-    axs[1].set_ylabel("carve ms per frame")
+    axs[1].set_xlabel("cameras (r 4 m, 2 m high)")
+    axs[1].set_ylabel("ms per frame (median)")
     mf = R["speed"]["mvrvm_fit"]
     axs[2].plot([r["n"] for r in mf], [r["seconds"] for r in mf], "o-")
     axs[2].set_xlabel("training frames N")
@@ -158,9 +164,20 @@ def write_report(R, md_path, fig_dir):
       f"Machine: {m['cpu']}, nproc {m['nproc']}, {m['memory']} RAM, Python {m['python']}, numpy {m['numpy']}; "
       f"load average at start {m['load_start'][0]:.1f}, at end {m['load_end'][0]:.1f} (shared: other "
       f"engineers were training models). Seeds: split {2006} (experiments/split.yaml), synthesized variants "
-      f"and noise {R['seed']}, every estimator `seed=0`. Cache: {R['cache']['hits']} JSON hits, "
-      f"{R['cache']['misses']} misses (build/experiments/cache/, keyed by config, input bag size/mtime and "
-      "the computing modules' source).")
+      f"and noise {R['seed']}, every estimator `seed=0`. Cache (build/experiments/cache/, keyed by config, "
+      "input bag size/mtime and the computing modules' source): this run created "
+      + ", ".join(f"{R['cache']['created'].get(k, 0)} of {n} {k}" for k, n in sorted(R["cache"]["files"].items()))
+      + " files.")
+    hist = [h for h in R.get("history", []) if h["mode"] == R["mode"]]
+    if hist:
+        w("")
+        w("Runs of this mode so far (build/experiments/runs.jsonl; a run with an empty cache is the cold "
+          "time; later runs pay only what changed):")
+        w("")
+        w("| finished | git | wall min | files created |")
+        w("|---|---|---|---|")
+        for h in hist[-6:]:
+            w(f"| {h['finished']} | {h['git']} | {h['wall_seconds'] / 60:.1f} | {sum(h['created'].values())} |")
     w("")
     w("Stage wall times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in R["stage_seconds"].items()) + ".")
     w("")
@@ -177,8 +194,8 @@ def write_report(R, md_path, fig_dir):
       f"{sc['train_stride']}th frame of the {'104' if sc['train_bags'] == 'all' else '26 un-turned'} training "
       f"bags ({nm['mppca']['frames']} frames), MPPCA/k-means on at most {sc['red_descriptors']:,} descriptors "
       f"(EM on {sc['red_em_samples']:,}), MVRVM on {sc['red_max_train']} evenly spaced frames, kernel width fixed "
-      f"at {sc['red_width_factors']} x the median distance (the factor the full-scale validation picked for "
-      "both MPPCA and k-means) instead of validated. The Agarwal-Triggs peer: camera 0 of the same frames, "
+      f"at {sc['red_width_factors']} x the median distance instead of validated (the bundled model's own "
+      f"validation picked {_picked_factor(dm)}). The Agarwal-Triggs peer: camera 0 of the same frames, "
       f"k-means on {sc['at']['kmeans_samples']:,} 2D shape contexts, MVRVM on {sc['at']['max_train_frames']} frames, "
       "width factor 0.5 (its own validation's choice). All three are scored on all 1,523 test frames.")
     w(f"- **Figure 4 sweeps** (paper-sized, as the paper's 525 training / 492 validation frames): "
@@ -296,7 +313,7 @@ def write_report(R, md_path, fig_dir):
     for v in R["variants"]:
         mp = v.get("ms_per_frame", {})
         w(f"| {v['group']} | {v['label']} | {v['frames']} | {f2(v['full_body'])} | {f2(v['heading'])} | "
-          f"{f2(v['mpjpe_mm'], 0)} | {v['pct_worse']:+.0f} % | {f2(mp.get('carve'), 1)} | {f2(mp.get('describe'), 1)} |")
+          f"{f2(v['mpjpe_mm'], 0)} | {v['pct_worse']:+.1f} % | {f2(mp.get('carve'), 1)} | {f2(mp.get('describe'), 1)} |")
     w("")
     w("Rigs: `circular_rig` keywords in `experiments/run.py` (RIGS); distortion is plumb_bob k1 = -0.25, "
       "k2 = 0.08 on every camera (rendered through the distorted rays, carved through the distorted projection). "
@@ -334,8 +351,18 @@ def write_report(R, md_path, fig_dir):
     for r in sp["mvrvm_fit"]:
         w(f"| {r['n']} | {r['seconds']:.1f} | {r['n_relevance']} |")
     w("")
-    w("Growth with voxel resolution and number of cameras: the carve/describe columns of the variants table "
-      "(divisions rows; rig rows).")
+    gr = sp.get("growth")
+    if gr:
+        w(f"Growth with voxel resolution and number of cameras, timed one after the other in the main process "
+          f"(median of frames 2-{gr['frames'] - 1} of 07_06; the variants table's ms columns come from the "
+          "parallel pool and are noisier):")
+        w("")
+        w("| set-up | voxels | carve ms | describe ms |")
+        w("|---|---|---|---|")
+        for r in gr["divisions"]:
+            w(f"| h / l = {r['divisions']}, 6 cameras | {r['voxels']:.0f} | {r['carve_ms']:.2f} | {r['describe_ms']:.2f} |")
+        for r in gr["cameras"]:
+            w(f"| {r['cameras']} cameras ({r['rig']}), h / l = 60 | {r['voxels']:.0f} | {r['carve_ms']:.2f} | {r['describe_ms']:.2f} |")
     w("")
     w(f"![speed]({rel(figs['speed'])})")
     w("")
@@ -398,8 +425,10 @@ def reading(R, w):
     per = d["all"].get("per_joint_rms_deg") or {}
     a = d["all"]
     w(f"- **Against the paper**: the bundled model's {a['full_body']:.2f} deg over all test frames "
-      f"(09_12: {d['turn_09_12']['full_body']:.2f}) is about twice the paper's 5.2; no motion type reaches "
-      "its Table 2 figure. Our test set is harder than the paper's in places: 131_02 is a stylised walk "
+      f"(09_12: {d['turn_09_12']['full_body']:.2f}) is {a['full_body'] / 5.2:.1f} times the paper's 5.2; "
+      + ("no motion type reaches its Table 2 figure." if all(
+          r["full_body"] > {"walk": 2.5, "run": 5.6, "jump": 4.9, "turn": 5.3}.get(t, 0)
+          for t, r in d["per_type"].items()) else "see the targets table for the motion types.") + " Our test set is harder than the paper's in places: 131_02 is a stylised walk "
       f"({d['per_bag']['131_02']['full_body']:.1f} deg, the largest), and 09_12 walks forwards, backwards and "
       "sideways rather than a spiral. The regressor keeps "
       f"{100 * R['default_model']['n_relevance'] / R['default_model']['n_train']:.0f} % of its examples as "
@@ -425,23 +454,43 @@ def reading(R, w):
     V = R["variants"]
     rig = [v for v in V if v["group"] == "rig" and v["label"] != "train"]
     if rig:
-        w("- **Camera set-up**: " + "; ".join(f"{v['label']} {v['pct_worse']:+.0f} %" for v in rig)
-          + ". The descriptors can be independent of the rig only as far as the visual hull is; a hull "
-          "carved from fewer cameras is fatter (phantom volume between the views), which is the likely "
-          "cause of the 4-camera losses (not separately measured here).")
+        w("- **Camera set-up**: " + "; ".join(f"{v['label']} {v['pct_worse']:+.1f} %" for v in rig)
+          + ". The descriptors can be independent of the rig only as far as the visual hull is: a hull "
+          "carved from fewer cameras is fatter (phantom volume between the views)"
+          + (_hull_sizes(R) or "") + ", the likely cause of the 4-camera losses.")
     sub = [v for v in V if v["group"] == "subject"]
     if sub:
         w("- **Subjects** (training heights 1.60-1.95 m): " + "; ".join(
-            f"{v['label']} {v['pct_worse']:+.0f} %" for v in sub)
+            f"{v['label']} {v['pct_worse']:+.1f} %" for v in sub)
           + " (l = h/60 and R_max = h/3 adapt to the subject; the body model's proportions are the same "
             "at every height, so this tests scale only).")
     noi = [v for v in V if v["group"] == "noise"]
     if noi:
-        w("- **Segmentation noise**: " + "; ".join(f"level {i + 1} {v['pct_worse']:+.0f} %"
+        w("- **Segmentation noise**: " + "; ".join(f"level {i + 1} {v['pct_worse']:+.1f} %"
                                                    for i, v in enumerate(noi))
           + " (a wrong background pixel inside the person carves a ray out of the hull, since every "
             "camera can veto a voxel; wrong foreground pixels survive only where all cameras agree).")
     dead = [v for v in V if v["group"] == "carve" and "dead" in v["label"]]
     if dead:
-        w(f"- **One camera dead** (k-of-n, 5 of 6): {dead[0]['pct_worse']:+.0f} %.")
+        w(f"- **One camera dead** (k-of-n, 5 of 6): {dead[0]['pct_worse']:+.1f} %.")
     w("")
+
+
+def _picked_factor(dm):
+    val = dm.get("validation") or []
+    f = dm["config"].get("width_factors") or []
+    if len(val) == len(f) and val:
+        i = min(range(len(val)), key=lambda k: val[k]["val_mean_rms_deg"])
+        return f"{f[i]} of {list(f)}"
+    return "n/a"
+
+
+def _hull_sizes(R):
+    gr = (R.get("speed") or {}).get("growth")
+    if not gr:
+        return None
+    rows = {r["cameras"]: r["voxels"] for r in gr["cameras"]}
+    if len(rows) < 2:
+        return None
+    return " (median voxels per frame of 07_06 at h/l = 60: " + ", ".join(
+        f"{v:.0f} with {k} cameras" for k, v in sorted(rows.items())) + ")"

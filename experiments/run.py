@@ -70,6 +70,7 @@ SCALES = {
         "sweep_divs": [[2, 5, 10], [3, 5, 10], [4, 5, 10], [5, 5, 10], [4, 3, 6], [4, 4, 8],
                        [4, 6, 12]],
         "sweep_K": [25, 50, 100, 200, 300],
+        "sweep_voxel_divisions": [40, 50, 60, 80],
         "variant_trials": [["07_06", None], ["09_10", None], ["16_02", None], ["09_12", [0, 240]]],
         "noise": ["salt=0.001,jitter=0.5", "salt=0.002,jitter=1,holes=1",
                   "salt=0.005,jitter=2,holes=2", "salt=0.01,jitter=3,holes=4"],
@@ -85,7 +86,7 @@ SCALES = {
         "sweep_val_trials": ["07_04", "09_08", "13_40"],
         "sweep_train_stride": 16, "sweep_val_stride": 8,
         "sweep_rmax": [0.25, 1.0 / 3.0], "sweep_divs": [[3, 5, 10], [4, 5, 10]],
-        "sweep_K": [50, 200],
+        "sweep_K": [50, 200], "sweep_voxel_divisions": [50, 60],
         "variant_trials": [["07_06", [0, 40]]],
         "noise": ["salt=0.002,jitter=1,holes=1"], "heights": [1.55],
         "divisions": [50, 60], "n_basis": [100, 200],
@@ -102,7 +103,7 @@ RIGS = {  # test-time camera set-ups (voxpose_core.rig.circular_rig keywords)
                                                    "phase": 0.5235987755982988},
     "6 cams, lens distortion k1 -0.25": {"n": 6, "distortion": [-0.25, 0.08, 0.0, 0.0, 0.0]},
 }
-QUICK_RIGS = ("train", "4 cams, r 3 m", "6 cams, lens distortion k1 -0.25")
+QUICK_RIGS = ("train", "4 cams, r 4 m", "6 cams, lens distortion k1 -0.25")
 SEED = 2006
 
 CACHE: Cache | None = None
@@ -510,6 +511,7 @@ def run(args):
     fig_dir.mkdir(parents=True, exist_ok=True)
     W = args.workers
     T = Timer()
+    files_before = cache_files(cache_root)
     R = {"mode": "quick" if args.quick else "full", "scale": scale, "seed": SEED,
          "machine": machine_info(), "command": " ".join(["python -m experiments.run"] + sys.argv[1:])}
 
@@ -616,6 +618,12 @@ def run(args):
         points.append(("divisions", "x".join(map(str, d)), {"n_r": d[0], "n_e": d[1], "n_a": d[2]}))
     for k in scale["sweep_K"]:
         points.append(("n_components", k, {"n_components": int(k)}))
+    for dv in scale.get("sweep_voxel_divisions", []):  # trained and tested at l = h / dv
+        points.append(("voxel_divisions", dv, {"divisions": float(dv)}))
+
+    def carve_of(d):
+        return dict(carve0, divisions=float(d["divisions"]))
+
     sweep_cfg = dict(dcfg)
     sweep_cfg.update({"width_factors": scale["red_width_factors"], "max_train_frames": 100_000,
                       "max_descriptors": 350_000, "em_samples": scale["red_em_samples"], "seed": 0})
@@ -626,7 +634,7 @@ def run(args):
             d.update({k: v for k, v in ch.items() if k in DESC_FIELDS})
             if d not in descs:
                 descs.append(d)
-        ojobs = [(str(b), carve0, st, d, str(cache_root)) for d in descs for b in train_bags]
+        ojobs = [(str(b), carve_of(d), st, d, str(cache_root)) for d in descs for b in train_bags]
         opaths = pmap(obs_job, ojobs, W)
         omap = {(Path(j[0]).stem, json.dumps(j[3], sort_keys=True)): p for j, p in zip(ojobs, opaths)}
         sjobs = []
@@ -636,9 +644,9 @@ def run(args):
             dk = json.dumps(d, sort_keys=True)
             cfg = dict(sweep_cfg)
             cfg.update(ch)
-            tr = [[omap[(Path(b).stem, dk)], obs_key(str(b), carve0, st, d), stv, Path(b).stem]
+            tr = [[omap[(Path(b).stem, dk)], obs_key(str(b), carve_of(d), st, d), stv, Path(b).stem]
                   for b in train_bags if not is_val[Path(b).stem]]
-            va = [[omap[(Path(b).stem, dk)], obs_key(str(b), carve0, st, d), sv, Path(b).stem]
+            va = [[omap[(Path(b).stem, dk)], obs_key(str(b), carve_of(d), st, d), sv, Path(b).stem]
                   for b in train_bags if is_val[Path(b).stem]]
             sjobs.append(({"name": f"{axis}={val}", "config": cfg, "parts": tr}, va, str(cache_root)))
         res = pmap(sweep_point_job, sjobs, W)
@@ -703,6 +711,9 @@ def run(args):
         R["speed"] = speed_stage(default, epm[(base_bags[0], json.dumps(carve0, sort_keys=True),
                                                 json.dumps(desc0, sort_keys=True))],
                                  R["reduced_models"]["mppca"], train_obs, scale, str(cache_root))
+        growth_rigs = [(k, vbags[("rig", k)][0]) for k in ("4 cams, r 4 m", "train", "8 cams, r 4 m")
+                       if ("rig", k) in vbags]
+        R["speed"]["growth"] = growth_timing(base_bags[0], growth_rigs, scale["divisions"])
     # ---- G: quick look
     with T("G quick-look figure"):
         from voxpose_core.viz import render_bag
@@ -711,10 +722,19 @@ def run(args):
         render_bag(ql_bag, DEFAULT_MODEL, fig_dir / "quicklook_09_12.png", n_panels=5,
                    frames=(0, 240) if args.quick else None)
     R["stage_seconds"] = T.stages
-    R["cache"] = {"hits": cache.hits, "misses": cache.misses}
+    after = cache_files(cache_root)
+    R["cache"] = {"files": {k: len(v) for k, v in after.items()},
+                  "created": {k: len(v - files_before.get(k, set())) for k, v in after.items()}}
     R["wall_seconds"] = time.perf_counter() - t_start
     R["machine"]["load_end"] = os.getloadavg()
     res_path = out_dir / ("results-quick.json" if args.quick else "results.json")
+    hist = out_dir / "runs.jsonl"
+    with open(hist, "a") as f:
+        f.write(json.dumps({"mode": R["mode"], "git": R["machine"]["git"],
+                            "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+                            "wall_seconds": R["wall_seconds"], "created": R["cache"]["created"],
+                            "stage_seconds": T.stages}, default=_jsonable) + "\n")
+    R["history"] = [json.loads(x) for x in hist.read_text().splitlines() if x.strip()]
     res_path.write_text(json.dumps(R, indent=1, default=_jsonable))
     from experiments.report import write_report
 
@@ -722,6 +742,12 @@ def run(args):
     write_report(json.loads(res_path.read_text()), md, fig_dir)
     log(f"done in {R['wall_seconds']:.0f} s: {res_path.relative_to(ROOT)}, {md.relative_to(ROOT)}")
     return 0
+
+
+def cache_files(root):
+    root = Path(root)
+    return {d.name: {p.name for p in d.iterdir() if ".partial" not in p.name}
+            for d in root.iterdir() if d.is_dir()} if root.is_dir() else {}
 
 
 def _jsonable(o):
@@ -785,6 +811,42 @@ def speed_stage(default, base_obs_path, red_info, train_obs, scale, root):
 
     out["mvrvm_fit"] = cache.json_or("mvrvm_scaling", key, compute)
     return out
+
+
+def growth_timing(base_bag, rig_bags, divisions, n_frames=60):
+    """Carve and describe the first ``n_frames`` frames in this process, one after the other
+    (not in the parallel pool, whose timings share the cores): median ms per frame against
+    the voxel resolution (training rig) and the number of cameras (l = h/60)."""
+    from voxpose_core.bag import BagReader
+    from voxpose_core.carve import AdaptiveCarver
+    from voxpose_core.pipeline import Describer, EstimatorConfig
+    from voxpose_core.rig import capture_volume
+
+    def one(bag, dv):
+        reader = BagReader(str(bag), require_rig=False)
+        rig = reader.rig()
+        carver = AdaptiveCarver(list(rig), capture_volume(rig), divisions=dv)
+        desc = Describer(EstimatorConfig(divisions=dv))
+        tc, td, nvox = [], [], []
+        for i, fr in enumerate(reader.frames()):
+            if i >= n_frames:
+                break
+            sils = [fr.silhouettes[c.name] for c in rig]
+            t0 = time.perf_counter()
+            g = carver.carve(sils)
+            t1 = time.perf_counter()
+            desc(g)
+            t2 = time.perf_counter()
+            if i >= 2:  # the first frames pay the lookup tables
+                tc.append(1e3 * (t1 - t0))
+                td.append(1e3 * (t2 - t1))
+                nvox.append(g.count)
+        return {"carve_ms": float(np.median(tc)), "describe_ms": float(np.median(td)),
+                "voxels": float(np.median(nvox)), "cameras": len(rig)}
+
+    rows_d = [dict(one(base_bag, float(dv)), divisions=dv) for dv in divisions]
+    rows_c = [dict(one(b, 60.0), rig=name) for name, b in rig_bags]
+    return {"frames": n_frames, "divisions": rows_d, "cameras": rows_c}
 
 
 def main(argv=None):
