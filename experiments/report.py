@@ -165,9 +165,10 @@ def write_report(R, md_path, fig_dir):
       f"load average at start {m['load_start'][0]:.1f}, at end {m['load_end'][0]:.1f} (shared: other "
       f"engineers were training models). Seeds: split {2006} (experiments/split.yaml), synthesized variants "
       f"and noise {R['seed']}, every estimator `seed=0`. Cache (build/experiments/cache/, keyed by config, "
-      "input bag size/mtime and the computing modules' source): this run created "
-      + ", ".join(f"{R['cache']['created'].get(k, 0)} of {n} {k}" for k, n in sorted(R["cache"]["files"].items()))
-      + " files.")
+      "input bag size/mtime and the computing modules' source)"
+      + (": this run created " + ", ".join(f"{R['cache']['created'].get(k, 0)} of {n} {k}"
+                                           for k, n in sorted(R["cache"]["files"].items()))
+         + " files." if "files" in R["cache"] else "."))
     hist = [h for h in R.get("history", []) if h["mode"] == R["mode"]]
     if hist:
         w("")
@@ -185,7 +186,9 @@ def write_report(R, md_path, fig_dir):
     w("")
     dm = R["default_model"]
     nm = R["reduced_models"]
-    w(f"- **Full scale**: the bundled model `{dm['path']}` (`make model`: 104 training bags, 12,476 frames, "
+    w(f"- **Full scale**: the bundled model `{dm['path']}` as it was at git `{m['git']}` (pose PCA at "
+      f"{dm['config']['pose_variance']:.0%} of the variance, M = {dm['pose_components']}; "
+      f"`make model`: 104 training bags, 12,476 frames, "
       f"MPPCA K=200 on 350,000 descriptors, MVRVM on {dm['n_train']} frames, width validated) evaluated on "
       "**every frame of all 11 test bags** (1,523 frames): Table 2, Table 1's first row, and every "
       "test-time variant (camera set-ups, subjects, noise, dead camera, resolution, basis voxels), "
