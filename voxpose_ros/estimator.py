@@ -7,8 +7,11 @@ published as the contract's ``sensor_msgs/msg/JointState`` (42 names) and
 ``geometry_msgs/msg/PoseArray`` (frame ``world``, identity orientations), both stamped with the
 grid's header stamp, the capture stamp.
 
-Overload: a frame takes ~70 ms, cameras come at 30 Hz. The subscription callback only puts the
-message in a mailbox of ``queue_depth`` slots (default 1: the newest frame) and a worker thread
+Overload: a frame takes ~10-12 ms, cameras come at 30 Hz, but the carver's first frame with a
+subject builds its tables (~0.2-0.35 s), after which it sends the frames that waited in a burst.
+The subscription callback only puts the message in a mailbox of ``queue_depth`` slots (default 8:
+a burst of ~0.27 s at 30 Hz is absorbed; measured, 1 and 4 slots lose 8 and 4 frames of a 60 s
+run to that start-up burst, 8 none; ``bench/bench_pipeline_live.py``) and a worker thread
 estimates what is there, so the executor keeps taking messages while a frame is estimated and
 every message that is pushed out of the mailbox unestimated is counted (``skipped``). The worker
 publishes (rclpy publishers are thread-safe); the single-threaded executor only moves messages.
@@ -64,15 +67,15 @@ VOXEL_GRID_TYPE = "voxpose_msgs/msg/VoxelGrid"
 
 DEFAULTS = {
     "model": "",
-    "queue_depth": 1,
+    "queue_depth": 8,
     "reliability": "reliable",
     "status_period": 1.0,
     "summary_period": 10.0,
 }
 DESCRIPTIONS = {
     "model": "the model file (.npz); empty: the model bundled with voxpose",
-    "queue_depth": "grids waiting to be estimated; when full the oldest is skipped (1: only "
-                   "the newest frame is kept under overload)",
+    "queue_depth": "grids waiting to be estimated; when full the oldest is skipped, so the "
+                   "newest is always kept (1: only the newest frame waits)",
     "reliability": "subscription reliability: reliable or best_effort",
     "status_period": "seconds between JSON status messages on /voxpose/status",
     "summary_period": "seconds between summary log lines (0: only at shutdown)",
