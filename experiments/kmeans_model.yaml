@@ -1,0 +1,8 @@
+# The k-means variant of the default model (the paper's Table 1 comparison, Agarwal & Triggs'
+# soft-vote histogram over K = 200 centres instead of the MPPCA posteriors); everything else as
+# experiments/default_model.yaml.
+#   .venv/bin/voxpose train --bag build/dataset/train/*.mcap --config experiments/kmeans_model.yaml --out build/models/kmeans.npz
+features: kmeans
+width_factors: [0.5, 0.75]
+max_train_frames: 3000
+pose_variance: 0.98
