@@ -169,6 +169,9 @@ def write_report(R, md_path, fig_dir):
       + (": this run created " + ", ".join(f"{R['cache']['created'].get(k, 0)} of {n} {k}"
                                            for k, n in sorted(R["cache"]["files"].items()))
          + " files." if "files" in R["cache"] else "."))
+    if R.get("note"):
+        w("")
+        w(f"Note on this run: {R['note']}")
     hist = [h for h in R.get("history", []) if h["mode"] == R["mode"]]
     if hist:
         w("")

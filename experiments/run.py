@@ -512,7 +512,7 @@ def run(args):
     W = args.workers
     T = Timer()
     files_before = cache_files(cache_root)
-    R = {"mode": "quick" if args.quick else "full", "scale": scale, "seed": SEED,
+    R = {"mode": "quick" if args.quick else "full", "scale": scale, "seed": SEED, "note": args.note,
          "machine": machine_info(), "command": " ".join(["python -m experiments.run"] + sys.argv[1:])}
 
     from voxpose_core.dataset import bag_motion_types, plan
@@ -856,6 +856,7 @@ def main(argv=None):
     p.add_argument("--fresh", action="store_true", help="empty the cache first")
     p.add_argument("--report-only", action="store_true",
                    help="re-draw figures and the report from the last results JSON")
+    p.add_argument("--note", default=None, help="a remark on the run, printed in the report")
     a = p.parse_args(argv)
     out_dir = ROOT / "build" / "experiments"
     if a.fresh and (out_dir / "cache").exists():
@@ -866,7 +867,11 @@ def main(argv=None):
         res = out_dir / ("results-quick.json" if a.quick else "results.json")
         md = (out_dir / "EXPERIMENTS-quick.md") if a.quick else (ROOT / "docs" / "EXPERIMENTS.md")
         fig = (out_dir / "figures-quick") if a.quick else (ROOT / "docs" / "figures")
-        write_report(json.loads(res.read_text()), md, fig)
+        R = json.loads(res.read_text())
+        if a.note:
+            R["note"] = a.note
+            res.write_text(json.dumps(R, indent=1))
+        write_report(R, md, fig)
         return 0
     return run(a)
 
