@@ -10,6 +10,9 @@
   silhouettes, pre-decoded and looped, at a rate, stamped with the wall-clock time of sending
   (the capture stamp); :func:`wait_ready` reads its first line.
 - :func:`write_rig` writes the bag's rig to a file for the carver's ``rig_file``.
+- :func:`receive_outputs` subscribes a receiver node to ``/joint_states``, ``/voxels`` and
+  ``/voxpose/status``; :func:`start_pipeline` starts the carver and the estimator and waits
+  until both say they are ready.
 """
 
 from __future__ import annotations
@@ -110,3 +113,54 @@ def wait_ready(pub) -> bool:
         print(ready["error"])
         return False
     return True
+
+
+def receive_outputs(node, joint_states: list, voxels: list, on_status):
+    """Subscribe ``node`` to the pipeline's outputs: (capture stamp, receipt ns) of every
+    JointState into ``joint_states``, the stamp of every grid into ``voxels``, and each
+    ``/voxpose/status`` message to ``on_status``."""
+    import time
+
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from voxpose_msgs.msg import VoxelGrid
+
+    from voxpose_ros import qos
+    from voxpose_ros.convert import stamp_ns
+
+    node.create_subscription(JointState, "/joint_states",
+                             lambda m: joint_states.append((stamp_ns(m.header.stamp),
+                                                            time.time_ns())),
+                             qos.stream_qos(100))
+    node.create_subscription(VoxelGrid, "/voxels",
+                             lambda m: voxels.append(stamp_ns(m.header.stamp)),
+                             qos.stream_qos(100))
+    node.create_subscription(String, "/voxpose/status", on_status, qos.stream_qos(20))
+
+
+def start_pipeline(node, status: dict, rig_file, env: dict, tmp: Path, queue_depth: int,
+                   label: str, extra: dict | None = None, timeout: float = 60.0):
+    """Start the carver (rig from ``rig_file``) and the estimator (``queue_depth``) with
+    ``extra`` parameters for both, and wait until ``node`` sees them matched and their status
+    (``status``, filled by the caller's status callback) says ready. Returns the processes, or
+    None (after stopping them, with a line naming ``label`` and the logs) when they do not come
+    up within ``timeout`` seconds."""
+    import time
+
+    extra = {"summary_period": 0.0, **(extra or {})}
+    procs = {
+        "carver": start_node("voxpose_ros.carver", {"rig_file": rig_file, **extra},
+                             env, tmp, "carver"),
+        "estimator": start_node("voxpose_ros.estimator", {"queue_depth": queue_depth, **extra},
+                                env, tmp, "estimator"),
+    }
+    end = time.monotonic() + timeout
+    while not (node.count_publishers("/joint_states") and node.count_subscribers("/voxels") >= 2
+               and all(status.get(n, {}).get("ready") for n in ("carver", "estimator"))):
+        if time.monotonic() > end or any(p.poll() is not None for p in procs.values()):
+            print(f"{label}: the nodes did not come up (logs in {tmp})")
+            for p in procs.values():
+                stop(p)
+            return None
+        time.sleep(0.05)
+    return procs

@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _live import (DEMO, live_env, node_in_thread, start_node, stop,  # noqa: E402
-                   wait_ready, write_rig)
+from _live import (DEMO, live_env, node_in_thread, stop,  # noqa: E402
+                   receive_outputs, start_pipeline, wait_ready, write_rig)
 from bench_soak import rss_mb  # noqa: E402
 
 
@@ -105,12 +105,8 @@ def diag_values(arr, name: str):
 
 def bench(args) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import String
-    from voxpose_msgs.msg import VoxelGrid
 
     from voxpose_ros import qos
-    from voxpose_ros.convert import stamp_ns
 
     tmp, env = live_env("bench_overload_")
     env["OPENBLAS_NUM_THREADS"] = "1"
@@ -133,35 +129,12 @@ def bench(args) -> int:
                 diags[node].append((now, v[0], v[1]))
 
     node, close = node_in_thread("bench_overload")
-    node.create_subscription(JointState, "/joint_states",
-                             lambda m: joint_states.append((stamp_ns(m.header.stamp),
-                                                            time.time_ns())),
-                             qos.stream_qos(100))
-    node.create_subscription(VoxelGrid, "/voxels",
-                             lambda m: voxels.append(stamp_ns(m.header.stamp)),
-                             qos.stream_qos(100))
-    node.create_subscription(String, "/voxpose/status", on_status, qos.stream_qos(20))
+    receive_outputs(node, joint_states, voxels, on_status)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.stream_qos(20))
-    procs = {
-        "carver": start_node("voxpose_ros.carver", {"rig_file": rig_file,
-                                                    "summary_period": 0.0,
-                                                    "status_period": args.status_period},
-                             env, tmp, "carver"),
-        "estimator": start_node("voxpose_ros.estimator", {"queue_depth": args.queue_depth,
-                                                          "summary_period": 0.0,
-                                                          "status_period": args.status_period},
-                                env, tmp, "estimator"),
-    }
-    end = time.monotonic() + 60
-    while not (node.count_publishers("/joint_states") and node.count_subscribers("/voxels") >= 2
-               and all(status.get(n, {}).get("ready") for n in ("carver", "estimator"))):
-        if time.monotonic() > end or any(p.poll() is not None for p in procs.values()):
-            print(f"bench_overload: the nodes did not come up (logs in {tmp})")
-            for p in procs.values():
-                stop(p)
-            close()
-            return 1
-        time.sleep(0.05)
+    procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_overload", extra={"status_period": args.status_period})
+    if procs is None:
+        close()
+        return 1
     pub = procs["publisher"] = subprocess.Popen(
         [sys.executable, __file__, "--publish", "--phases", args.phases, "--frames",
          str(args.frames), "--bag", str(args.bag)], env=env, stdout=subprocess.PIPE, text=True,

@@ -33,8 +33,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _live import (DEMO, cpu_seconds, live_env, node_in_thread, start_node,  # noqa: E402
-                   start_publisher, stop, wait_ready, write_rig)
+from _live import (DEMO, cpu_seconds, live_env, node_in_thread,  # noqa: E402
+                   receive_outputs, start_pipeline, start_publisher, stop, wait_ready,
+                   write_rig)
 
 
 def rss_mb(pid: int) -> float:
@@ -101,13 +102,6 @@ def percentiles(a) -> str:
 
 
 def bench(args) -> int:
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import String
-    from voxpose_msgs.msg import VoxelGrid
-
-    from voxpose_ros import qos
-    from voxpose_ros.convert import stamp_ns
-
     seconds = args.seconds = args.minutes * 60.0
     tmp, env = live_env("bench_soak_")
     env["OPENBLAS_NUM_THREADS"] = "1"
@@ -119,31 +113,11 @@ def bench(args) -> int:
         status[s["node"]] = s
 
     node, close = node_in_thread("bench_soak")
-    node.create_subscription(JointState, "/joint_states",
-                             lambda m: joint_states.append((stamp_ns(m.header.stamp),
-                                                            time.time_ns())),
-                             qos.stream_qos(100))
-    node.create_subscription(VoxelGrid, "/voxels",
-                             lambda m: voxels.append(stamp_ns(m.header.stamp)),
-                             qos.stream_qos(100))
-    node.create_subscription(String, "/voxpose/status", on_status, qos.stream_qos(20))
-    procs = {
-        "carver": start_node("voxpose_ros.carver", {"rig_file": rig_file,
-                                                    "summary_period": 0.0}, env, tmp, "carver"),
-        "estimator": start_node("voxpose_ros.estimator", {"queue_depth": args.queue_depth,
-                                                          "summary_period": 0.0},
-                                env, tmp, "estimator"),
-    }
-    end = time.monotonic() + 60
-    while not (node.count_publishers("/joint_states") and node.count_subscribers("/voxels") >= 2
-               and all(status.get(n, {}).get("ready") for n in ("carver", "estimator"))):
-        if time.monotonic() > end or any(p.poll() is not None for p in procs.values()):
-            print(f"bench_soak: the nodes did not come up (logs in {tmp})")
-            for p in procs.values():
-                stop(p)
-            close()
-            return 1
-        time.sleep(0.05)
+    receive_outputs(node, joint_states, voxels, on_status)
+    procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_soak")
+    if procs is None:
+        close()
+        return 1
     pub = procs["publisher"] = start_publisher(args, env, tmp)
     sampler = None
     try:
