@@ -523,12 +523,10 @@ class AgarwalTriggs:
             est.subject_height_ = float(a["subject_height"])
             est.train_seconds_ = float(a["train_seconds"])
             est.validation_ = json.loads(str(a["validation_json"]))
-        except ModelError:
-            raise
-        except KeyError as exc:
-            raise ModelError(f"{path}: missing array {exc}")
         except Exception as exc:
-            raise ModelError(f"{path}: invalid model ({type(exc).__name__}: {exc})")
+            from .pipeline import model_read_error
+
+            raise model_read_error(path, exc) from None
         M = est.pose_pca_.n_components_
         R = est.regressor_
         nb = est.n_r * est.n_theta

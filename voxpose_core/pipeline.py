@@ -409,12 +409,8 @@ class PoseEstimator:
             est.height_ratio_ = float(a["height_ratio"])
             est.n_train_ = int(a["n_train"])
             est.validation_ = json.loads(str(a["validation_json"]))
-        except ModelError:
-            raise
-        except KeyError as exc:
-            raise ModelError(f"{path}: missing array {exc}")
         except Exception as exc:
-            raise ModelError(f"{path}: invalid model ({type(exc).__name__}: {exc})")
+            raise model_read_error(path, exc) from None
         M = est.pose_pca_.n_components_
         W = est.regressor_.weights_
         if W.shape[0] != M + 3:
@@ -440,6 +436,16 @@ def _self_test_grid():
     occ[8:12, 15:19, 0:26] = True    # legs
     occ[8:12, 21:25, 0:26] = True
     return VoxelGrid((0.0, -0.6, 0.0), 0.03, occ)
+
+
+def model_read_error(path, exc: Exception) -> ModelError:
+    """The one-line error of a model file whose arrays could not be read back: a ModelError as
+    it is, a missing array (KeyError) by its name, anything else as an invalid model."""
+    if isinstance(exc, ModelError):
+        return exc
+    if isinstance(exc, KeyError):
+        return ModelError(f"{path}: missing array {exc}")
+    return ModelError(f"{path}: invalid model ({type(exc).__name__}: {exc})")
 
 
 def _stack(observations):
