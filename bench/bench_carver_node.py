@@ -41,15 +41,18 @@ def load_frames(bag, n):
 
 
 # ---------------------------------------------------------------------- the publisher
-def publish(args) -> int:
+def camera_publishers(bag, n_frames: int, node_name: str):
+    """One Image publisher per camera of ``bag``'s rig and its first ``n_frames`` silhouettes as
+    messages; once every camera has a subscriber, prints the ``{"ready": true}`` line
+    (:func:`_live.wait_ready`). Returns (close, pubs, msgs), or None after printing an error."""
     from sensor_msgs.msg import Image
 
     from voxpose_core import names
     from voxpose_ros import qos
-    from voxpose_ros.convert import array_to_image, to_time
+    from voxpose_ros.convert import array_to_image
 
-    rig, frames = load_frames(args.bag, args.frames)
-    node, close = node_in_thread("bench_publisher")
+    rig, frames = load_frames(bag, n_frames)
+    node, close = node_in_thread(node_name)
     pubs = [node.create_publisher(Image, names.silhouette_topic(c), qos.stream_qos(10))
             for c in rig.names]
     msgs = [[array_to_image(s, 0, names.optical_frame(c)) for s, c in zip(f, rig.names)]
@@ -58,25 +61,40 @@ def publish(args) -> int:
     while not all(p.get_subscription_count() for p in pubs):
         if time.monotonic() > end:
             print(json.dumps({"error": "no carver subscribed"}), flush=True)
-            return 1
+            close()
+            return None
         time.sleep(0.05)
     print(json.dumps({"ready": True}), flush=True)
-    period = 1.0 / args.rate
-    t0 = time.monotonic()
-    sent = 0
+    return close, pubs, msgs
+
+
+def send_at_rate(pubs, msgs, rate: float, seconds: float, first: int = 0):
+    """Publish frame after frame (looping over ``msgs`` from index ``first``) at ``rate`` Hz for
+    ``seconds``, each stamped with the wall clock at sending. Returns (frames sent, overrun s)."""
+    from voxpose_ros.convert import to_time
+
+    t0, n = time.monotonic(), 0
     while True:
-        due = t0 + sent * period
-        if due - t0 >= args.seconds:
+        due = t0 + n / rate
+        if due - t0 >= seconds:
             break
         wait = due - time.monotonic()
         if wait > 0:
             time.sleep(wait)
         stamp = to_time(time.time_ns())
-        for pub, m in zip(pubs, msgs[sent % len(msgs)]):
+        for pub, m in zip(pubs, msgs[(first + n) % len(msgs)]):
             m.header.stamp = stamp
             pub.publish(m)
-        sent += 1
-    late = time.monotonic() - (t0 + args.seconds)
+        n += 1
+    return n, time.monotonic() - (t0 + seconds)
+
+
+def publish(args) -> int:
+    ready = camera_publishers(args.bag, args.frames, "bench_publisher")
+    if ready is None:
+        return 1
+    close, pubs, msgs = ready
+    sent, late = send_at_rate(pubs, msgs, args.rate, args.seconds)
     time.sleep(0.5)
     close()
     print(json.dumps({"sent": sent, "cameras": len(pubs), "overrun_s": round(late, 3)}),

@@ -49,45 +49,19 @@ def parse_phases(text: str):
 
 # ---------------------------------------------------------------------- the cameras
 def publish(args) -> int:
-    from sensor_msgs.msg import Image
+    from bench_carver_node import camera_publishers, send_at_rate
 
-    from bench_carver_node import load_frames
-    from voxpose_core import names
-    from voxpose_ros import qos
-    from voxpose_ros.convert import array_to_image, to_time
-
-    rig, frames = load_frames(args.bag, args.frames)
-    node, close = node_in_thread("bench_overload_cameras")
-    pubs = [node.create_publisher(Image, names.silhouette_topic(c), qos.stream_qos(10))
-            for c in rig.names]
-    msgs = [[array_to_image(s, 0, names.optical_frame(c)) for s, c in zip(f, rig.names)]
-            for f in frames]
-    end = time.monotonic() + 30
-    while not all(p.get_subscription_count() for p in pubs):
-        if time.monotonic() > end:
-            print(json.dumps({"error": "no carver subscribed"}), flush=True)
-            return 1
-        time.sleep(0.05)
-    print(json.dumps({"ready": True}), flush=True)
+    ready = camera_publishers(args.bag, args.frames, "bench_overload_cameras")
+    if ready is None:
+        return 1
+    close, pubs, msgs = ready
     sent = 0
     for rate, seconds in parse_phases(args.phases):
-        t0, start_ns, n = time.monotonic(), time.time_ns(), 0
-        while True:
-            due = t0 + n / rate
-            if due - t0 >= seconds:
-                break
-            wait = due - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-            stamp = to_time(time.time_ns())
-            for pub, m in zip(pubs, msgs[sent % len(msgs)]):
-                m.header.stamp = stamp
-                pub.publish(m)
-            n += 1
-            sent += 1
+        start_ns = time.time_ns()
+        n, late = send_at_rate(pubs, msgs, rate, seconds, first=sent)
+        sent += n
         print(json.dumps({"rate": rate, "seconds": seconds, "sent": n, "start_ns": start_ns,
-                          "end_ns": time.time_ns(),
-                          "overrun_s": round(time.monotonic() - t0 - seconds, 3)}), flush=True)
+                          "end_ns": time.time_ns(), "overrun_s": round(late, 3)}), flush=True)
     time.sleep(0.5)
     close()
     print(json.dumps({"done": sent}), flush=True)
