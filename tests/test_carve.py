@@ -351,3 +351,60 @@ def test_lazy_volume_luts_equal_the_whole_volume_projected(person_rig):
     for cam, lut in zip(cams, lazy._volume_luts):
         assert np.array_equal(lut, projection_lut(cam, lazy.fine_origin, lazy.voxel_size_,
                                                   lazy.fine_shape))
+
+
+@pytest.mark.parametrize("min_views", [None, 5])
+def test_camera_by_camera_equals_carving_the_frame(person_rig, min_views):
+    """begin() / add() in any camera order / finish() gives what carve() gives on the same
+    frames, bit for bit, and leaves the carver in the same state: a walking subject, a camera
+    missing from a k-of-n frame, a jump that loses the window (re-acquired), an empty scene."""
+    from voxpose_core.carve import FrameCarve
+
+    cams = person_rig
+    bounds = [[-2.0, -2.0, 0.0], [2.0, 2.0, 2.3]]
+    empty = [np.zeros((c.height, c.width), np.uint8) for c in cams]
+    seq = [render(cams, *person(offset=(0.05 * i, -0.04 * i, 0.0))) for i in range(4)]
+    seq.append(render(cams, *person(offset=(-1.2, 1.0, 0.0))))  # out of the window
+    seq += [empty, seq[0], seq[1]]
+    if min_views:
+        seq[2] = [empty[0]] + list(seq[2][1:])  # camera 0 lost for a frame
+    batch, stream = (AdaptiveCarver(cams, bounds, min_views=min_views) for _ in range(2))
+    rng = np.random.default_rng(7)
+    streamed = 0
+    for k, sils in enumerate(seq):
+        want = batch.carve(sils)
+        part = stream.begin()
+        if part is None:  # nothing acquired yet: the whole set at once
+            assert stream._centre is None or stream._ref_count is None
+            got = stream.carve(sils)
+        else:
+            assert isinstance(part, FrameCarve)
+            order = rng.permutation(len(cams))
+            for i in order[:-1]:  # in arrival order; the last one through finish()
+                part.add(int(i), sils[i])
+            assert part.added == len(cams) - 1
+            got = part.finish(sils)
+            streamed += 1
+        assert np.array_equal(got.occupancy, want.occupancy), k
+        assert np.allclose(got.origin, want.origin) and got.voxel_size == want.voxel_size
+        assert np.allclose(stream._centre if stream._centre is not None else 0,
+                           batch._centre if batch._centre is not None else 0)
+    assert streamed >= 5 and stream.reacquisitions_ == batch.reacquisitions_ >= 1
+
+
+def test_camera_by_camera_refuses_bad_input(person_rig):
+    cams = person_rig
+    ac = AdaptiveCarver(cams, [[-2.0, -2.0, 0.0], [2.0, 2.0, 2.3]])
+    sils = render(cams, *person())
+    assert ac.begin() is None
+    ac.carve(sils)
+    part = ac.begin()
+    part.add(0, sils[0])
+    with pytest.raises(ValueError, match="added twice"):
+        part.add(0, sils[0])
+    with pytest.raises(SilhouetteError, match=cams[1].name):
+        part.add(1, sils[1][:-1])
+    with pytest.raises(ValueError, match="outside the rig"):
+        part.add(len(cams), sils[0])
+    with pytest.raises(ValueError, match="not added"):
+        part.finish()

@@ -192,40 +192,74 @@ def carve_flat(flat_sils: Sequence[np.ndarray], flat_luts: Sequence[np.ndarray],
     tested : ndarray (n_cameras,), int
         How many voxels each camera tested.
     """
-    n = len(flat_luts)
-    rejected = np.zeros(n, dtype=np.int64)
-    tested = np.zeros(n, dtype=np.int64)
+    test = EarlyRejection(len(flat_luts), max_rejections)
     first = order[0]
-    pix = flat_luts[first] if first_pixels is None else first_pixels
-    ok = np.take(flat_sils[first], pix).reshape(-1)
-    tested[first] = ok.size
-    if max_rejections == 0:
-        # the silhouettes hold 0/1, so a bool view is free; nonzero on bool is ~4x faster
-        pos = np.flatnonzero(ok.view(bool))
-        strikes = None
-        rejected[first] = ok.size - pos.size
-    else:
-        # no voxel can be rejected by one camera alone: all stay, with a strike count
-        pos = np.arange(ok.size)
-        strikes = 1 - ok
-        rejected[first] = int(np.count_nonzero(strikes))
-    ids = pos if first_ids is None else first_ids(pos)
+    test.add(first, flat_sils[first], flat_luts[first], first_pixels, first_ids)
     for c in order[1:]:
-        if pos.size == 0:
+        if test.pos.size == 0:
             break
-        ok = np.take(flat_sils[c], np.take(flat_luts[c], ids))
-        tested[c] = ok.size
-        if strikes is None:
+        test.add(c, flat_sils[c], flat_luts[c])
+    return test.pos, test.rejected, test.tested
+
+
+class EarlyRejection:
+    """The state of :func:`carve_flat` between cameras: one camera tested at a time.
+
+    The first camera added tests the whole set (``first_pixels``); each following one tests the
+    voxels still alive. The survivors do not depend on the order the cameras come in (a voxel is
+    kept when at most ``max_rejections`` cameras reject it), only the work does, so a frame can
+    be carved camera by camera as its images arrive (:class:`FrameCarve`).
+
+    Attributes
+    ----------
+    pos : ndarray (M,), intp, or None
+        Positions (in the first camera's tested set) of the voxels alive; None before the first
+        camera.
+    ids : ndarray (M,), intp, or None
+        Their indices into the flat LUTs.
+    rejected, tested : ndarray (n_cameras,), int
+        As returned by :func:`carve_flat`.
+    """
+
+    def __init__(self, n_cameras: int, max_rejections: int = 0):
+        self.max_rejections = int(max_rejections)
+        self.rejected = np.zeros(n_cameras, dtype=np.int64)
+        self.tested = np.zeros(n_cameras, dtype=np.int64)
+        self.pos = self.ids = self._strikes = None
+
+    def add(self, c: int, flat_sil: np.ndarray, flat_lut: np.ndarray,
+            first_pixels: np.ndarray | None = None, first_ids=None) -> None:
+        """Test camera ``c`` (its extended silhouette and flat LUT); ``first_pixels`` and
+        ``first_ids`` as for :func:`carve_flat`, used when ``c`` is the first camera."""
+        if self.pos is None:
+            pix = flat_lut if first_pixels is None else first_pixels
+            ok = np.take(flat_sil, pix).reshape(-1)
+            self.tested[c] = ok.size
+            if self.max_rejections == 0:
+                # the silhouettes hold 0/1, so a bool view is free; nonzero on bool is ~4x faster
+                pos = np.flatnonzero(ok.view(bool))
+                self.rejected[c] = ok.size - pos.size
+            else:
+                # no voxel can be rejected by one camera alone: all stay, with a strike count
+                pos = np.arange(ok.size)
+                self._strikes = 1 - ok
+                self.rejected[c] = int(np.count_nonzero(self._strikes))
+            self.pos, self.ids = pos, (pos if first_ids is None else first_ids(pos))
+            return
+        if self.pos.size == 0:
+            return
+        ok = np.take(flat_sil, np.take(flat_lut, self.ids))
+        self.tested[c] = ok.size
+        if self._strikes is None:
             keep = np.flatnonzero(ok.view(bool))
-            rejected[c] = ok.size - keep.size
+            self.rejected[c] = ok.size - keep.size
         else:
-            rejected[c] = ok.size - int(np.count_nonzero(ok))
-            strikes += 1 - ok
-            keep = np.flatnonzero(strikes <= max_rejections)
-            strikes = strikes[keep]
-        pos = pos[keep]
-        ids = ids[keep]
-    return pos, rejected, tested
+            self.rejected[c] = ok.size - int(np.count_nonzero(ok))
+            self._strikes += 1 - ok
+            keep = np.flatnonzero(self._strikes <= self.max_rejections)
+            self._strikes = self._strikes[keep]
+        self.pos = self.pos[keep]
+        self.ids = self.ids[keep]
 
 
 def largest_component(occupancy: np.ndarray) -> np.ndarray:
@@ -631,10 +665,13 @@ class AdaptiveCarver:
         surv, rej, tested = carve_flat(flat, flat_luts, order, self.max_rejections,
                                        first_pixels=first[order[0]], first_ids=first_ids)
         self._order.update(rej, tested)
+        return self._window_grid(corner, surv), surv
+
+    def _window_grid(self, corner, surv) -> VoxelGrid:
         occ = np.zeros(int(np.prod(self.window_shape)), dtype=bool)
         occ[surv] = True
         origin = self.fine_origin + corner * self.voxel_size_
-        return VoxelGrid(origin, self.voxel_size_, occ.reshape(self.window_shape)), surv
+        return VoxelGrid(origin, self.voxel_size_, occ.reshape(self.window_shape))
 
     def carve(self, silhouettes) -> VoxelGrid:
         """Carve one frame at ``l = h / divisions`` in the window that follows the subject.
@@ -658,6 +695,11 @@ class AdaptiveCarver:
                 if h > 0:
                     self._setup_fine(h)
         grid, surv = self._fine(sils, self._centre)
+        return self._settle(sils, grid, surv)
+
+    def _settle(self, sils, grid: VoxelGrid, surv: np.ndarray) -> VoxelGrid:
+        """The end of a fine carve: the lost-subject check (re-acquire and carve again) and the
+        next frame's window."""
         if self._ref_count is None:
             self._ref_count = max(1, surv.size)
         if surv.size < self.min_voxels_fraction * self._ref_count:
@@ -671,6 +713,28 @@ class AdaptiveCarver:
             grid, surv = self._fine(sils, centre)
         self._centre = self._next_centre(grid, surv)
         return grid
+
+    def begin(self) -> "FrameCarve | None":
+        """Start carving the next frame camera by camera, as its images arrive.
+
+        The window is the one :meth:`carve` would use now (around the last frame's subject), so
+        ``begin()``, :meth:`FrameCarve.add` for each camera in any order, then
+        :meth:`FrameCarve.finish` give exactly what :meth:`carve` gives on the same
+        silhouettes, and leave the carver in the same state; what changes is when the work is
+        done: most of it (the first camera tests the whole window) while the other images
+        are still on their way, so the frame's latency after its last image is one camera's
+        test on the survivors.
+
+        Returns
+        -------
+        FrameCarve, or None
+            None when the next frame needs the whole set at once (no subject acquired yet, or
+            its height not measured): use :meth:`carve`.
+        """
+        if self._centre is None or self._ref_count is None:
+            return None
+        corner = self._window_corner(self._centre)
+        return FrameCarve(self, corner, *self._window_luts(corner))
 
     def _next_centre(self, grid: VoxelGrid, surv: np.ndarray) -> np.ndarray:
         """Window centre for the next frame: the middle of the occupied voxels' bounding box.
@@ -691,6 +755,73 @@ class AdaptiveCarver:
             self.height_ = None
             self.voxel_size_ = None
             self._ref_count = None
+
+
+class FrameCarve:
+    """One frame of an :class:`AdaptiveCarver` being carved camera by camera
+    (:meth:`AdaptiveCarver.begin`).
+
+    Cameras come in any order (arrival order); each is tested when added. :meth:`finish`
+    adds those not added yet (e.g. the empty silhouette of a camera missing from a k-of-n
+    frame) and completes the frame exactly as :meth:`AdaptiveCarver.carve` would.
+    """
+
+    def __init__(self, carver: AdaptiveCarver, corner, flat_luts, first, first_ids):
+        self._carver = carver
+        self._corner = corner
+        self._luts = (flat_luts, first, first_ids)
+        self._test = EarlyRejection(len(carver.cameras), carver.max_rejections)
+        self._sils = [None] * len(carver.cameras)
+        self._outside = 1 if carver.outside == "keep" else 0
+
+    @property
+    def added(self) -> int:
+        """Number of cameras added so far."""
+        return sum(s is not None for s in self._sils)
+
+    def add(self, index: int, silhouette) -> None:
+        """Test camera ``index`` (rig order) against its silhouette (H, W), non-zero = person.
+
+        Raises
+        ------
+        SilhouetteError
+            A silhouette whose size is not the camera's.
+        ValueError
+            A camera added twice, or an index outside the rig.
+        """
+        cameras = self._carver.cameras
+        if not 0 <= index < len(cameras):
+            raise ValueError(f"camera index {index} outside the rig of {len(cameras)} cameras")
+        if self._sils[index] is not None:
+            raise ValueError(f"camera {cameras[index].name}: added twice to one frame")
+        sil = check_silhouettes([cameras[index]], [silhouette])[0]
+        self._sils[index] = sil
+        flat_luts, first, first_ids = self._luts
+        self._test.add(index, extended_silhouette(sil, self._outside), flat_luts[index],
+                       first[index], first_ids)
+
+    def finish(self, silhouettes=None) -> VoxelGrid:
+        """Complete the frame.
+
+        Parameters
+        ----------
+        silhouettes : list of ndarray, optional
+            In rig order: used for the cameras not added yet (required when there are any).
+
+        Returns
+        -------
+        VoxelGrid
+            What :meth:`AdaptiveCarver.carve` returns for the same silhouettes.
+        """
+        for i, s in enumerate(self._sils):
+            if s is None:
+                if silhouettes is None:
+                    raise ValueError(f"camera {self._carver.cameras[i].name} was not added "
+                                     f"and no silhouettes were given")
+                self.add(i, silhouettes[i])
+        c, t = self._carver, self._test
+        c._order.update(t.rejected, t.tested)
+        return c._settle(self._sils, c._window_grid(self._corner, t.pos), t.pos)
 
 
 def carve_frames(carver, silhouette_iter: Iterable) -> Iterator[VoxelGrid]:
