@@ -214,12 +214,19 @@ def test_report_dropped_gives_every_closed_frame_once_in_stamp_order(streams, k,
        st.integers(0, 3), st.integers(1, 60), st.integers(1, 8), st.integers(1, 3))
 def test_arbitrary_input_bounded_and_never_twice(events, slop, timeout, max_pending, k):
     """Any stamps, repeats, backwards stamps and clocks: memory stays bounded, stamps go out
-    strictly increasing, no message is given out twice, every frame is accounted for."""
+    strictly increasing, no message is given out twice, every frame is accounted for; every
+    message given out went in under ``joined_`` = the stamp of the frame it comes out in."""
     s = StampSynchronizer("abc", slop_ns=slop, timeout_ns=timeout, min_cameras=k,
                           max_pending=max_pending)
-    out, seen = [], set()
+    out, seen, joined, unjoined = [], set(), {}, 0
     for i, (c, stamp, now) in enumerate(events):
+        counted = sum(s.late_.values()) + sum(s.repeated_.values())
         out += s.add(c, stamp, i, now)
+        if s.joined_ is None:
+            unjoined += 1
+            assert sum(s.late_.values()) + sum(s.repeated_.values()) == counted + 1
+        else:
+            joined[i] = s.joined_
         assert s.pending <= max_pending
         if i % 7 == 0:
             out += s.poll(now)
@@ -230,8 +237,9 @@ def test_arbitrary_input_bounded_and_never_twice(events, slop, timeout, max_pend
         assert len(fr.items) >= k
         for c, i in fr.items.items():
             assert events[i][0] == c and abs(events[i][1] - fr.stamp_ns) <= slop
-            assert i not in seen
+            assert i not in seen and joined[i] == fr.stamp_ns
             seen.add(i)
+    assert unjoined == sum(s.late_.values()) + sum(s.repeated_.values())
     assert s.emitted_ == len(out)
     n = len(events)
     counted = sum(sum(d.values()) for d in (s.late_, s.repeated_))

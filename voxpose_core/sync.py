@@ -109,6 +109,11 @@ class StampSynchronizer:
         Camera -> second messages of one camera for one open frame (the first one is kept).
     backwards_ : dict
         Camera -> messages whose stamp is older than that camera's newest stamp.
+    joined_ : int or None
+        The reference stamp of the frame the last message went into (opened or joined; it may
+        have been closed by that same call), or None when it was late or repeated: a consumer
+        that works on a frame's items as they arrive (carving camera by camera) keys its
+        partial work by this, the ``stamp_ns`` the frame comes out with.
     """
 
     def __init__(self, cameras: Iterable[Hashable], slop_ns: int = 0, timeout_ns: int = 10**9,
@@ -142,6 +147,7 @@ class StampSynchronizer:
         self.late_ = {c: 0 for c in self.cameras}
         self.repeated_ = {c: 0 for c in self.cameras}
         self.backwards_ = {c: 0 for c in self.cameras}
+        self.joined_: Optional[int] = None
 
     # ------------------------------------------------------------------ public
     @property
@@ -168,15 +174,18 @@ class StampSynchronizer:
         else:
             self._last[camera] = stamp_ns
         fr = self._match(stamp_ns)
+        self.joined_ = None
         if fr is not None:
             if camera in fr.items:
                 self.repeated_[camera] += 1
             else:
                 fr.items[camera] = item
+                self.joined_ = fr.stamp_ns
         elif self._closed_up_to is not None and stamp_ns <= self._closed_up_to + self.slop_ns:
             self.late_[camera] += 1  # its frame (or a newer one) was given out already
         else:
             self._insert(_Open(stamp_ns, now_ns, {camera: item}))
+            self.joined_ = stamp_ns
             while len(self._open) > self.max_pending:
                 out.append(self._close_oldest())
         out.extend(self._settle(now_ns))
