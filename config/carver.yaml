@@ -15,3 +15,4 @@ carver:
     status_period: 1.0      # seconds between /voxpose/status messages
     summary_period: 10.0    # seconds between summary log lines (0: only at shutdown)
     stale_frames: 5         # a camera missing from this many frames in a row: reported
+    carve_on_arrival: true  # carve each image as it arrives; false: whole frames once complete

@@ -17,6 +17,12 @@ first frame with a subject: that frame projects only its window's columns (~0.2 
 ~1.2 s for the whole volume), and the node projects the rest between frames
 (``AdaptiveCarver.prepare``, a few ms at a time), so later frames never wait for a table.
 
+Carving on arrival (``carve_on_arrival``, default on): each image is tested against its frame
+when it arrives (:meth:`AdaptiveCarver.begin`, :class:`~voxpose_core.carve.FrameCarve`): the first
+one tests the whole window, the next ones the voxels still alive, so when the frame completes
+only its last image is left (~1 ms instead of ~4 ms for 6 cameras), and the frame's result is
+bit for bit the whole-frame carve's. Off: each frame is carved once complete.
+
 k of n: with ``min_views: k`` a frame that lacks cameras (one stopped, or sent a bad image) is
 carved from the ones it has when at least k are there, a missing camera counting as one that
 sees nothing (a voxel needs k cameras' silhouettes); with fewer it is dropped and counted. A
@@ -27,7 +33,9 @@ Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`
 rates, counts, carve time and capture-to-publish latency); every
 ``summary_period`` and at shutdown one log line with the counts. Status keys: ``node``,
 ``uptime_s``, ``rig``, ``carved``, ``partial`` (k of n), ``dropped``, ``pending``,
-``carve_ms`` and ``latency_ms`` (``median``, ``p99``, ``last``; latency only for live stamps),
+``carve_ms`` (a frame's whole carve), ``finish_ms`` (what was left of it when its last image
+came), ``complete_ms`` (capture stamp to the frame complete) and ``latency_ms`` (capture stamp to
+``/voxels`` published) (``median``, ``p99``, ``last``; latencies only for live stamps),
 ``ready``, ``cameras``: name -> ``rate_hz``, ``received``, ``bad``, ``lost``, ``losses``,
 ``missing``, ``late``, ``repeated``, ``backwards``. The same, as ``diagnostic_msgs/msg/DiagnosticArray``, on ``/diagnostics``
 (:mod:`voxpose_ros.diagnostics`: a status per camera and one for the carver).
@@ -71,6 +79,7 @@ DEFAULTS = {
     "status_period": 1.0,
     "summary_period": 10.0,
     "stale_frames": 5,
+    "carve_on_arrival": True,
 }
 DESCRIPTIONS = {
     "rig_file": "a voxpose-rig/1 file; empty: the rig on the latched /rig topic",
@@ -84,6 +93,7 @@ DESCRIPTIONS = {
     "status_period": "seconds between JSON status messages on /voxpose/status",
     "summary_period": "seconds between summary log lines (0: only at shutdown)",
     "stale_frames": "a camera missing from this many frames in a row is reported as stopped",
+    "carve_on_arrival": "carve each image as it arrives (false: the whole frame once complete)",
 }
 
 
@@ -121,7 +131,8 @@ class Carver(Node):
         self.ready = False
         self._subs, self._reported = {}, set()
         self.carved = 0
-        self._carve_ms, self._latency_ms = _Window(), _Window()
+        self._carve_ms, self._finish_ms = _Window(), _Window()
+        self._latency_ms, self._complete_ms = _Window(), _Window()
         self._started = time.monotonic()
         if p["rig_file"]:
             try:
@@ -188,6 +199,8 @@ class Carver(Node):
         self.health = CameraHealth(rig.names, stale_frames=p["stale_frames"])
         self._bad_logged = {}
         self._busy_ns = self._last_image_ns = 0
+        self._index = {c: i for i, c in enumerate(rig.names)}
+        self._parts = {}  # frame stamp -> FrameCarve, or None: that frame is carved whole
         self.rig = rig
         self._stamps = convert.StampWatch(self.get_logger(), rig.names, int(p["slop_ms"] * 1e6))
         image = runtime.message_class(IMAGE_TYPE)
@@ -217,7 +230,32 @@ class Carver(Node):
         self._stamps.check(cam.name, topic, stamp)  # repeats, backwards, never matching: logged
         self.health.on_image(cam.name, now)
         self._last_image_ns = now
-        self._carve(self._sync.add(cam.name, stamp, sil, self._sync_now()))
+        frames = self._sync.add(cam.name, stamp, sil, self._sync_now())
+        if self.params["carve_on_arrival"] and self._sync.joined_ is not None:
+            self._carve_part(self._sync.joined_, cam.name, sil)
+        self._carve(frames)
+
+    def _carve_part(self, key: int, name: str, sil) -> None:
+        """Test one image against its frame as it arrives (``AdaptiveCarver.begin``), so that
+        when the frame completes only its last image is left to carve. One frame at a time:
+        a frame that opens while an older one is still open (frames overlapping: a late camera,
+        a backlog) is carved whole when it completes, so that each frame's window is the one
+        its predecessor left, as when carving whole frames."""
+        if key not in self._parts:
+            part = None if self._parts else self._carver.begin()  # an older frame is open
+            self._parts[key] = None if part is None else [part, 0.0]
+        entry = self._parts[key]
+        if entry is None:
+            return
+        t0 = time.perf_counter()
+        try:
+            entry[0].add(self._index[name], sil)
+        except VoxposeError as e:  # not expected: the image was checked on arrival
+            self.get_logger().error(f"frame {key}: {e}; carved whole when complete")
+            self._parts[key] = None
+        took = time.perf_counter() - t0
+        self._busy_ns += int(took * 1e9)
+        entry[1] += took * 1e3
 
     def _log_bad(self, cam: str, text: str) -> None:
         """Count a bad image; log it unless the same text was logged for it < 1 s ago."""
@@ -254,18 +292,23 @@ class Carver(Node):
         CameraHealth first."""
         self._track(frames)
         for fr in frames:
+            part, early_ms = self._parts.pop(fr.stamp_ns, None) or (None, 0.0)
             if fr.dropped:
                 continue
             sils = [fr.items.get(c, self._empty[c]) for c in self.rig.names]
+            complete = (time.time_ns() - fr.stamp_ns) / 1e6
+            if 0 <= complete < 60e3:  # live stamps only
+                self._complete_ms.add(complete)
             t0 = time.perf_counter()
             try:
-                grid = self._carver.carve(sils)
+                grid = self._carver.carve(sils) if part is None else part.finish(sils)
             except VoxposeError as e:  # not expected: the images were checked on arrival
                 self.get_logger().error(f"frame {fr.stamp_ns}: {e}; not carved")
                 continue
             took = time.perf_counter() - t0
             self._busy_ns += int(took * 1e9)
-            self._carve_ms.add(took * 1e3)
+            self._carve_ms.add(took * 1e3 + early_ms)  # the frame's whole carve
+            self._finish_ms.add(took * 1e3)  # what was left when it completed
             self._voxels.publish(convert.voxel_grid_to_msg(grid, fr.stamp_ns))
             self.carved += 1
             latency = (time.time_ns() - fr.stamp_ns) / 1e6
@@ -307,7 +350,9 @@ class Carver(Node):
         out = {"node": self.get_name(), "uptime_s": round(time.monotonic() - self._started, 1),
                "rig": None if self.rig is None else list(self.rig.names), "carved": self.carved,
                "ready": self.ready, "carve_ms": self._carve_ms.summary(),
-               "latency_ms": self._latency_ms.summary()}
+               "finish_ms": self._finish_ms.summary(),
+               "latency_ms": self._latency_ms.summary(),
+               "complete_ms": self._complete_ms.summary()}
         if self._sync is None:
             return out
         s = self._sync.stats()
