@@ -11,3 +11,4 @@ estimator:
     reliability: reliable   # or best_effort, for a best-effort carver
     status_period: 1.0      # seconds between /voxpose/status messages
     summary_period: 10.0    # seconds between summary log lines (0: only at shutdown)
+    threads: 2              # threads describing a frame (3DSC blocks); 1: the worker alone

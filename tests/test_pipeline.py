@@ -160,6 +160,17 @@ def test_fast_paths_equal_the_reference_on_the_bundled_model(bags):
         np.testing.assert_allclose(j, j_ref, rtol=0, atol=1e-6)
         a_batch, j_batch = est.predict_observations([ref])
         np.testing.assert_allclose(a, a_batch[0], rtol=0, atol=1e-6)
+    # the basis described in blocks on threads (the live node's default): the same bit for bit
+    threaded = PoseEstimator.load().set_threads(3)
+    for g in grids[::7]:
+        assert np.array_equal(threaded.describer(g).descriptors, est.describer(g).descriptors)
+        a, j = threaded.predict(g)
+        a1, j1 = est.predict(g)
+        assert np.array_equal(a, a1) and np.array_equal(j, j1)
+    threaded.set_threads(1)
+    assert threaded.describer.pool is None
+    with pytest.raises(ValueError, match="threads"):
+        threaded.set_threads(0)
     # batch FK with heights that group (within 1e-6 m) and that do not
     rng = np.random.default_rng(0)
     angles = rng.uniform(-2.5, 2.5, size=(40, 42))

@@ -95,10 +95,11 @@ class FrameObservation:
 class Describer:
     """Occupancy grid -> 3D shape contexts at the basis voxels (section 4)."""
 
-    def __init__(self, config: EstimatorConfig):
+    def __init__(self, config: EstimatorConfig, pool=None):
         from .shape_context import ShapeContext3D
 
         self.config = config
+        self.pool = pool  # describe the basis voxels in blocks on it (ShapeContext3D.describe)
         self.sc = ShapeContext3D(r_max_factor=config.r_max_factor,
                                  r_min_factor=config.r_min_factor, n_r=config.n_r,
                                  n_e=config.n_e, n_a=config.n_a, soft=config.soft)
@@ -119,7 +120,7 @@ class Describer:
         if method == "reference":
             desc = self.sc.describe(surf, basis, grid.voxel_size, h, method="sparse")
             return FrameObservation(desc, grid.occupied_points().mean(axis=0), h)
-        desc = self.sc.describe(surf, basis, grid.voxel_size, h)
+        desc = self.sc.describe(surf, basis, grid.voxel_size, h, pool=self.pool)
         # mean index of the occupied voxels from their counts per slab of the box (exact
         # integers), instead of the mean of all their world centres: the same to round-off
         inside = occ[box]
@@ -157,8 +158,28 @@ class PoseEstimator:
     @property
     def describer(self) -> Describer:
         if self._describer is None:
-            self._describer = Describer(self.config)
+            self._describer = Describer(self.config, pool=getattr(self, "_pool", None))
         return self._describer
+
+    def set_threads(self, n: int) -> "PoseEstimator":
+        """Describe each frame's basis voxels in ``n`` blocks on ``n`` threads (the caller's
+        and ``n - 1`` pool threads; 1: no pool). Single-frame :meth:`predict` only; the
+        results do not change. For a live node on two cores, where the carver is idle while a
+        frame is estimated."""
+        n = int(n)
+        if n < 1:
+            raise ValueError(f"threads must be >= 1, got {n}")
+        old = getattr(self, "_pool", None)
+        if old is not None:
+            old.shutdown(wait=True)
+        if n == 1:
+            self._pool = None
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=n - 1, thread_name_prefix="describe")
+        self.describer.pool = self._pool
+        return self
 
     def _new_features(self):
         c = self.config
@@ -294,11 +315,21 @@ class PoseEstimator:
             root = obs[0].centroid + Y[:, M:M + 3] * h[:, None]
             joints = self.joint_positions(angles, root, h * self.height_ratio_, method="reference")
             return angles[0], joints[0]
+        angles, root, scale = self.predict_angles(grid)
+        return angles, self.joint_positions(angles, root, scale)[0]
+
+    def predict_angles(self, grid):
+        """One grid -> angles (42,), the root position (3,) and the skeleton's height: the
+        first part of :meth:`predict`, for a caller that publishes the angles before the
+        joints. ``joint_positions(angles, root, height)[0]`` are :meth:`predict`'s joints."""
         self._check_fitted()
         obs = self.describer(grid)
         x = self.features_.transform_set(obs.descriptors)[None]  # eq. 5, one frame
-        a, j = self._decode(self.regressor_.predict(x), [obs])
-        return a[0], j[0]
+        Y = self.regressor_.predict(x)
+        M = self.pose_pca_.n_components_
+        angles = self.pose_pca_.inverse_transform(Y[:, :M])[0]
+        root = obs.centroid + Y[0, M:M + 3] * obs.height
+        return angles, root, obs.height * self.height_ratio_
 
     def joint_positions(self, angles, root, heights, method: str = "fast"):
         """FK of the template skeleton scaled to each frame's height: (N, 14, 3).

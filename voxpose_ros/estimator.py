@@ -37,8 +37,15 @@ BLAS: the node runs OpenBLAS on one thread unless ``OPENBLAS_NUM_THREADS`` is se
 set before NumPy loads, so it is done on import): on two busy cores a frame took 17 ms with one
 thread and 53 ms with OpenBLAS's default thread pool.
 
-Parameters: ``model``, ``queue_depth``, ``reliability``, ``status_period``, ``summary_period``.
-See ``config/estimator.yaml``.
+Latency: the JointState is published as soon as the angles are known; the joints (FK) and the
+PoseArray follow. With ``threads: 2`` (default) the 3DSC of a frame's basis voxels is computed in
+two blocks on two threads (SciPy's sparse kernel releases the GIL), which on two cores uses the
+one the carver leaves idle while a frame is estimated; results are the same bit for bit.
+``latency_ms`` is capture stamp -> JointState published, ``arrival_ms`` capture stamp -> grid
+received.
+
+Parameters: ``model``, ``queue_depth``, ``reliability``, ``status_period``, ``summary_period``,
+``threads``. See ``config/estimator.yaml``.
 """
 
 from __future__ import annotations
@@ -72,6 +79,7 @@ DEFAULTS = {
     "reliability": "reliable",
     "status_period": 1.0,
     "summary_period": 10.0,
+    "threads": 2,
 }
 DESCRIPTIONS = {
     "model": "the model file (.npz); empty: the model bundled with voxpose",
@@ -80,6 +88,7 @@ DESCRIPTIONS = {
     "reliability": "subscription reliability: reliable or best_effort",
     "status_period": "seconds between JSON status messages on /voxpose/status",
     "summary_period": "seconds between summary log lines (0: only at shutdown)",
+    "threads": "threads describing a frame's basis voxels (1: the worker thread alone)",
 }
 
 
@@ -96,8 +105,12 @@ class Estimator(Node):
             sub_qos = qos.subscription_qos(p["reliability"], max(10, p["queue_depth"]))
         except ValueError as e:
             raise runtime.ParameterError(f"parameter 'reliability': {e}") from None
+        if p["threads"] < 1:
+            raise runtime.ParameterError(f"parameter 'threads' must be >= 1, got "
+                                         f"{p['threads']}")
         self.model_path = p["model"] or str(DEFAULT_MODEL)
         self._est = PoseEstimator.load(self.model_path)  # ModelError: one line, exit code 2
+        self._est.set_threads(p["threads"])
         self._joint_states = self.create_publisher(runtime.message_class(
             "sensor_msgs/msg/JointState"), names.JOINT_STATES_TOPIC, qos.stream_qos(10))
         self._joints = self.create_publisher(runtime.message_class(
@@ -111,7 +124,7 @@ class Estimator(Node):
         self._cv = threading.Condition()
         self._busy = False
         self._stop = False
-        self._predict_ms, self._latency_ms = _Window(), _Window()
+        self._predict_ms, self._latency_ms, self._arrival_ms = _Window(), _Window(), _Window()
         self._started = time.monotonic()
         self._last_bad = ("", -1e9)
         t0 = time.perf_counter()
@@ -134,8 +147,11 @@ class Estimator(Node):
 
     # the mailbox ---------------------------------------------------------------------------
     def _on_voxels(self, msg) -> None:
+        arrival = (time.time_ns() - convert.stamp_ns(msg.header.stamp)) / 1e6
         with self._cv:
             self.received += 1
+            if 0 <= arrival < 60e3:  # live stamps only
+                self._arrival_ms.add(arrival)
             if len(self._mailbox) >= self.params["queue_depth"]:
                 self._mailbox.popleft()
                 self.skipped += 1
@@ -171,7 +187,7 @@ class Estimator(Node):
                 raise convert.ConversionError(f"{topic}: field 'occupancy' has no occupied "
                                               f"voxel (occupied_count 0): nothing was carved")
             t0 = time.perf_counter()
-            angles, joints = self._est.predict(grid)
+            angles, root, scale = self._est.predict_angles(grid)
             took = time.perf_counter() - t0
         except Exception as e:  # ConversionError names topic and field; anything else too
             self.bad += 1
@@ -179,11 +195,14 @@ class Estimator(Node):
                 f"{topic}: frame not estimated ({type(e).__name__}: {e})")
             self._log_bad(text)
             return
+        # the angles go out first; the joints (FK) follow
         self._joint_states.publish(convert.joint_state_msg(angles, stamp))
+        latency = (time.time_ns() - stamp) / 1e6
+        t1 = time.perf_counter()
+        joints = self._est.joint_positions(angles, root, scale)[0]
         self._joints.publish(convert.pose_array_msg(joints, stamp))
         self.published += 1
-        self._predict_ms.add(took * 1e3)
-        latency = (time.time_ns() - stamp) / 1e6
+        self._predict_ms.add((took + time.perf_counter() - t1) * 1e3)
         if 0 <= latency < 60e3:  # live stamps only (a replayed bag's are long past)
             self._latency_ms.add(latency)
 
@@ -203,7 +222,8 @@ class Estimator(Node):
                 "model": self.model_path, "ready": self.ready, "received": self.received,
                 "published": self.published, "skipped": self.skipped, "bad": self.bad,
                 "pending": pending, "predict_ms": self._predict_ms.summary(),
-                "latency_ms": self._latency_ms.summary()}
+                "latency_ms": self._latency_ms.summary(),
+                "arrival_ms": self._arrival_ms.summary()}
 
     def _publish_status(self) -> None:
         s = self.stats()
