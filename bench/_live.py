@@ -139,9 +139,10 @@ def receive_outputs(node, joint_states: list, voxels: list, on_status):
 
 
 def start_pipeline(node, status: dict, rig_file, env: dict, tmp: Path, queue_depth: int,
-                   label: str, extra: dict | None = None, timeout: float = 60.0):
+                   label: str, extra: dict | None = None, timeout: float = 60.0,
+                   carver: dict | None = None, estimator: dict | None = None):
     """Start the carver (rig from ``rig_file``) and the estimator (``queue_depth``) with
-    ``extra`` parameters for both, and wait until ``node`` sees them matched and their status
+    ``extra`` parameters for both (``carver``, ``estimator``: for one only), and wait until ``node`` sees them matched and their status
     (``status``, filled by the caller's status callback) says ready. Returns the processes, or
     None (after stopping them, with a line naming ``label`` and the logs) when they do not come
     up within ``timeout`` seconds."""
@@ -149,9 +150,11 @@ def start_pipeline(node, status: dict, rig_file, env: dict, tmp: Path, queue_dep
 
     extra = {"summary_period": 0.0, **(extra or {})}
     procs = {
-        "carver": start_node("voxpose_ros.carver", {"rig_file": rig_file, **extra},
+        "carver": start_node("voxpose_ros.carver",
+                             {"rig_file": rig_file, **extra, **(carver or {})},
                              env, tmp, "carver"),
-        "estimator": start_node("voxpose_ros.estimator", {"queue_depth": queue_depth, **extra},
+        "estimator": start_node("voxpose_ros.estimator",
+                                {"queue_depth": queue_depth, **extra, **(estimator or {})},
                                 env, tmp, "estimator"),
     }
     end = time.monotonic() + timeout

@@ -68,9 +68,11 @@ def camera_publishers(bag, n_frames: int, node_name: str):
     return close, pubs, msgs
 
 
-def send_at_rate(pubs, msgs, rate: float, seconds: float, first: int = 0):
+def send_at_rate(pubs, msgs, rate: float, seconds: float, first: int = 0, spans=None):
     """Publish frame after frame (looping over ``msgs`` from index ``first``) at ``rate`` Hz for
-    ``seconds``, each stamped with the wall clock at sending. Returns (frames sent, overrun s)."""
+    ``seconds``, each stamped with the wall clock at sending. Returns (frames sent, overrun s);
+    appends to the list ``spans``, if given, the ms from the stamp to the last camera's publish
+    returning, frame by frame (the simulated cameras' own share of the latency)."""
     from voxpose_ros.convert import to_time
 
     t0, n = time.monotonic(), 0
@@ -85,6 +87,8 @@ def send_at_rate(pubs, msgs, rate: float, seconds: float, first: int = 0):
         for pub, m in zip(pubs, msgs[(first + n) % len(msgs)]):
             m.header.stamp = stamp
             pub.publish(m)
+        if spans is not None:
+            spans.append((time.time_ns() - stamp.sec * 10 ** 9 - stamp.nanosec) / 1e6)
         n += 1
     return n, time.monotonic() - (t0 + seconds)
 
@@ -94,10 +98,12 @@ def publish(args) -> int:
     if ready is None:
         return 1
     close, pubs, msgs = ready
-    sent, late = send_at_rate(pubs, msgs, args.rate, args.seconds)
+    spans = []
+    sent, late = send_at_rate(pubs, msgs, args.rate, args.seconds, spans=spans)
     time.sleep(0.5)
     close()
-    print(json.dumps({"sent": sent, "cameras": len(pubs), "overrun_s": round(late, 3)}),
+    print(json.dumps({"sent": sent, "cameras": len(pubs), "overrun_s": round(late, 3),
+                      "publish_ms": round(float(np.median(spans)), 2) if spans else None}),
           flush=True)
     return 0
 

@@ -42,7 +42,9 @@ def bench(args) -> int:
 
     node, close = node_in_thread("bench_receiver")
     receive_outputs(node, joint_states, voxels, on_status)
-    procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_pipeline_live")
+    procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_pipeline_live",
+                           carver={"carve_on_arrival": not args.carve_whole},
+                           estimator={"threads": args.threads})
     if procs is None:
         close()
         return 1
@@ -69,7 +71,8 @@ def bench(args) -> int:
     steady = np.array([(r - s) / 1e6 for s, r in joint_states if s - t_first > args.warmup * 1e9])
     print(f"bench_pipeline_live: {result['cameras']} cameras x 640x480 mono8 at {args.rate:g} Hz "
           f"for {args.seconds:g} s through carver and estimator (queue_depth "
-          f"{args.queue_depth}); publisher overrun {result['overrun_s']} s")
+          f"{args.queue_depth}); publisher overrun {result['overrun_s']} s, publishing a frame "
+          f"(stamp -> last camera's publish returned) {result.get('publish_ms')} ms median")
     print(f"  frames sent {sent}, carved {carved} (/voxels), estimated {out} (/joint_states): "
           f"lost {sent - out} ({100 * (sent - out) / max(sent, 1):.1f} %): carver dropped "
           f"{c.get('dropped')}, estimator skipped {e.get('skipped')} (overload, newest kept), "
@@ -82,8 +85,11 @@ def bench(args) -> int:
     if len(steady):
         print(f"  after {args.warmup:g} s of warm-up: median {np.median(steady):.0f} ms, p99 "
               f"{np.percentile(steady, 99):.0f} ms")
-    print(f"  estimator status: estimate {e.get('predict_ms')} ms, capture -> publish "
-          f"{e.get('latency_ms')} ms; carver: carve {c.get('carve_ms')} ms")
+    print(f"  estimator status (threads {args.threads}): estimate {e.get('predict_ms')} ms, capture -> publish "
+          f"{e.get('latency_ms')} ms, capture -> grid received {e.get('arrival_ms')} ms")
+    print(f"  carver status (carve_on_arrival {not args.carve_whole}): carve {c.get('carve_ms')} "
+          f"ms, of which left when the frame completed {c.get('finish_ms')} ms, capture -> publish "
+          f"{c.get('latency_ms')} ms, capture -> frame complete {c.get('complete_ms')} ms")
     run = wall1 - wall0
     print(f"  CPU over {run:.1f} s (user+sys / wall, 100 % = one core): " + ", ".join(
         f"{n} {100 * (cpu1[n] - cpu0[n]) / run:.0f} %" for n in cpu0))
@@ -100,6 +106,10 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds left out of the "
                     "steady-state latency")
     ap.add_argument("--bag", default=str(DEMO))
+    ap.add_argument("--threads", type=int, default=2, help="the estimator's threads (2, "
+                    "its default)")
+    ap.add_argument("--carve-whole", action="store_true", help="the carver's "
+                    "carve_on_arrival off: each frame carved once complete")
     return bench(ap.parse_args(argv))
 
 
