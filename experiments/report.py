@@ -375,11 +375,17 @@ def write_report(R, md_path, fig_dir):
     w("## Quick look")
     w("")
     w("`python -m voxpose_core.viz --bag B.mcap [--model M.npz] --out F.png [--panels N] [--frames A:B]` "
-      "(new in `voxpose_core/viz.py`: `render_bag`): evenly spaced frames, carved voxels (blue), the "
-      "estimate (red) and the truth (green), with the frame's MPJPE. The turning walk 09_12, bundled model:")
+      "(`voxpose_core/viz.py`: `render_bag`): evenly spaced frames, carved voxels (blue), the "
+      "estimate (red) and the truth (green), with the frame's MPJPE; `--out F.gif [--max-frames N]`: "
+      "the same as an animation (every k-th frame of the range, at the bag's rate over k, fixed axes). "
+      "The turning walk 09_12, bundled model:")
     w("")
     w(f"![quick look]({rel(ql)})")
     w("")
+    gif = ql.with_suffix(".gif")
+    if gif.exists():
+        w(f"![quick look, animated]({rel(gif)})")
+        w("")
     md_path.parent.mkdir(parents=True, exist_ok=True)
     md_path.write_text("\n".join(L) + "\n")
     return md_path

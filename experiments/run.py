@@ -721,6 +721,8 @@ def run(args):
         ql_bag = ROOT / "build/dataset/test/09_12.mcap"
         render_bag(ql_bag, DEFAULT_MODEL, fig_dir / "quicklook_09_12.png", n_panels=5,
                    frames=(0, 240) if args.quick else None)
+        render_bag(ql_bag, DEFAULT_MODEL, fig_dir / "quicklook_09_12.gif", max_frames=60,
+                   frames=(0, 240) if args.quick else None)
     R["stage_seconds"] = T.stages
     after = cache_files(cache_root)
     R["cache"] = {"files": {k: len(v) for k, v in after.items()},
