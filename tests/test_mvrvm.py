@@ -278,3 +278,91 @@ def test_add_reestimate_delete_updates_equal_recomputation():
     Sigma, mu, GA = mv.delete_basis(Sigma, mu, S, Q, GA, 1)
     same((Sigma, mu, S, Q), exact([1, 7], np.array([0.01, 5.0])))
     np.testing.assert_array_equal(GA, G[:, [1, 7]])
+
+
+def test_gram_statistics_equal_the_dense_products():
+    rng = np.random.default_rng(12)
+    P = rng.normal(size=(2500, 300))
+    Y = rng.normal(size=(2500, 2))
+    G, PhiTY = mv.gram_statistics(lambda a, b: P[a:b], 2500, Y, 300, block=700)
+    np.testing.assert_allclose(G, P.T @ P, rtol=1e-12, atol=1e-10)
+    np.testing.assert_array_equal(G, G.T)
+    np.testing.assert_allclose(PhiTY, P.T @ Y, rtol=1e-12, atol=1e-10)
+
+
+def test_updates_into_a_column_buffer_equal_the_copying_updates():
+    rng = np.random.default_rng(13)
+    Phi = rng.normal(size=(40, 12))
+    Y = rng.normal(size=(40, 3))
+    G, PhiTY = Phi.T @ Phi, Phi.T @ Y
+    act = np.array([1, 4, 9])
+    Sigma, mu, Linv, _ = mv.posterior_statistics(G[np.ix_(act, act)], np.array([2.0, 0.3, 1.0]),
+                                                 PhiTY[act])
+    S, Q = mv.sparsity_quality_factors(np.diag(G), G[:, act], PhiTY, Linv, mu)
+    buf = np.full((12, 5), np.nan)
+    buf[:, :3] = G[:, act]
+    a = mv.add_basis(Sigma.copy(), mu.copy(), S.copy(), Q.copy(), G[:, act], G[:, 7], 7, 5.0)
+    b = mv.add_basis(Sigma.copy(), mu.copy(), S.copy(), Q.copy(), buf[:, :3], G[:, 7], 7, 5.0,
+                     out=buf)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert np.shares_memory(b[2], buf) and b[2].shape == (12, 4)
+    c = mv.delete_basis(*[x.copy() for x in a[:2]], S.copy(), Q.copy(), a[2], 1)
+    d = mv.delete_basis(*[x.copy() for x in b[:2]], S.copy(), Q.copy(), b[2], 1, out=buf)
+    for x, y in zip(c, d):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(d[2], G[:, [1, 9, 7]])
+
+
+def test_relative_stopping_rule_ends_near_the_full_run():
+    X, _, Y = sinc_problem(800, seed=14)
+    full = MVRVM(width=1.0).fit(X, Y)
+    h = full.log_marginal_likelihood_history_
+    gain = h[-1] - h[0]                      # ~2750 nats in 107 steps
+    for rtol, steps, gap in [(1e-4, 0.6, 5e-3), (1e-5, 0.95, 5e-4)]:
+        m = MVRVM(width=1.0, rtol=rtol).fit(X, Y)
+        he = m.log_marginal_likelihood_history_
+        assert m.converged_ and m.n_iter_ < steps * full.n_iter_
+        # measured: 46 steps 0.29 % of the gain below the full run; 94 steps 0.01 %
+        assert full.log_marginal_likelihood_ - m.log_marginal_likelihood_ < gap * gain
+        assert np.diff(he).min() >= -1e-8 * np.abs(he).max()       # still monotone
+        # every step taken gained more than rtol times what the steps before it had gained
+        pred = np.array([a[2] for a in m.actions_])
+        assert np.all(pred > rtol * (he[:-2] - he[0]))
+
+
+def test_refresh_every_auto_matches_refreshing_after_every_step():
+    X, _, Y = sinc_problem(400, seed=15)
+    exact = MVRVM(width=1.5, refresh_every=1).fit(X, Y)
+    auto = MVRVM(width=1.5).fit(X, Y)                  # default "auto"
+    assert auto.n_refresh_ < 0.1 * exact.n_refresh_
+    assert auto.log_marginal_likelihood_ == pytest.approx(exact.log_marginal_likelihood_,
+                                                          rel=1e-9)
+    np.testing.assert_array_equal(auto.relevance_vectors_, exact.relevance_vectors_)
+
+
+def test_candidate_subset_keeps_every_example_in_the_likelihood():
+    X, F, Y = sinc_problem(800, seed=14)
+    full = MVRVM(width=1.0).fit(X, Y)
+    m = MVRVM(width=1.0, max_candidates=100).fit(X, Y)
+    assert len(m.candidates_) == 100 and np.all(np.diff(m.candidates_) > 0)
+    assert m.candidates_[0] == 0 and m.candidates_[-1] == 799
+    assert set(m.relevance_vectors_) <= set(m.candidates_)
+    np.testing.assert_array_equal(m.relevance_X_, X[m.relevance_vectors_])
+    # the tracked likelihood is that of all 800 examples (dense N x N computation)
+    ll, _ = _dense_log_ml(X, Y, m)
+    assert m.log_marginal_likelihood_ == pytest.approx(ll, rel=1e-9, abs=1e-6)
+    # and generalises like the full candidate set (measured: 0.0034, 0.0145, 0.0404 against
+    # 0.0039, 0.0144, 0.0373)
+    Xt, Ft, _ = sinc_problem(1000, seed=1)
+    rm = np.sqrt(np.mean((m.predict(Xt) - Ft) ** 2, axis=0))
+    rf = np.sqrt(np.mean((full.predict(Xt) - Ft) ** 2, axis=0))
+    assert np.all(rm < 1.2 * rf + 0.002) and np.all(rm < 0.5 * NOISE)
+    # max_candidates >= N is the ordinary fit
+    same = MVRVM(width=1.0, max_candidates=800).fit(X, Y)
+    np.testing.assert_array_equal(same.relevance_vectors_, full.relevance_vectors_)
+    assert same.log_marginal_likelihood_ == full.log_marginal_likelihood_
+    with pytest.raises(ValueError):
+        MVRVM(max_candidates=0).fit(X, Y)
+    with pytest.raises(ValueError):
+        MVRVM(rtol=-1.0).fit(X, Y)

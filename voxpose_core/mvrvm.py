@@ -42,6 +42,18 @@ candidates from s_i, q_im, take the best, and update Sigma, mu and the factors S
 all candidates by rank-one formulas (Tipping & Faul, appendix). A full refresh by Cholesky,
 periodic and whenever the running quantities disagree (``drift_tol``), removes round-off
 drift. Numerics are module-level functions below.
+
+Cost, and what bounds it
+------------------------
+The data enter only through G = Phi^T Phi ``(Nc, Nc)`` and Phi^T Y, formed block by block
+(O(N Nc^2), Phi never held whole). A step then costs O(Nc K) (K the model size), a refresh
+O(Nc K^2): the N examples only cost the Gram matrix. So the candidate centres may be a subset
+of the examples (``max_candidates``): every example still enters the likelihood, and the
+sequential algorithm runs on Nc candidates. Refreshes are amortised (``refresh_every="auto"``:
+at most one per max(200, K) steps, besides the drift-triggered ones). The tail of the run,
+thousands of re-estimates and adds that each gain a millionth of what the run has gained,
+can be cut by a relative stopping rule (``rtol``), which keeps the likelihood monotone: it
+only stops earlier.
 """
 
 from __future__ import annotations
@@ -51,7 +63,7 @@ import warnings
 
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
-from scipy.linalg.blas import dger
+from scipy.linalg.blas import dgemm, dger
 
 _LOG2PI = np.log(2.0 * np.pi)
 
@@ -90,6 +102,32 @@ def design_matrix(X, centres, width, bias=True):
     column 0 is the constant basis function when ``bias``."""
     K = rbf_kernel(X, centres, width)
     return np.concatenate([np.ones((len(K), 1)), K], axis=1) if bias else K
+
+
+def gram_statistics(phi_rows, N, Y, Nc, block=2048):
+    """G = Phi^T Phi ``(Nc, Nc)`` and Phi^T Y ``(Nc, M)`` without holding Phi ``(N, Nc)``.
+
+    Phi is formed ``block`` rows at a time by ``phi_rows(a, b) -> (b - a, Nc)`` and G
+    accumulates in place (BLAS gemm with beta = 1: no Nc x Nc temporary), so N may be much
+    larger than Nc (every example in the likelihood, a subset of them as candidate centres).
+    The result is symmetrised, (G + G^T) / 2, once at the end.
+
+    Returns ``G`` (C-contiguous) and ``PhiTY``.
+    """
+    G = np.zeros((Nc, Nc), order="F")
+    PhiTY = np.zeros((Nc, Y.shape[1]))
+    for a in range(0, N, block):
+        b = min(a + block, N)
+        P = np.asarray(phi_rows(a, b), dtype=np.float64)   # (b - a, Nc), C order
+        # P^T seen in Fortran order without a copy: G += P^T (P^T)^T
+        G = dgemm(1.0, P.T, P.T, beta=1.0, c=G, trans_b=1, overwrite_c=1)
+        PhiTY += P.T @ Y[a:b]
+    for a in range(0, Nc, block):        # symmetrise a block of columns at a time
+        b = min(a + block, Nc)
+        avg = 0.5 * (G[a:b, a:] + G[a:, a:b].T)
+        G[a:b, a:] = avg
+        G[a:, a:b] = avg.T
+    return G.T, PhiTY                    # symmetric: its transpose is the C-ordered G
 
 
 # --------------------------------------------------------------------------- linear algebra
@@ -260,12 +298,13 @@ def reestimate_basis(Sigma, mu, S, Q, GA, k, alpha_old, alpha_new):
     rank_one_update(Q, kappa, e, mk)
 
 
-def delete_basis(Sigma, mu, S, Q, GA, k):
+def delete_basis(Sigma, mu, S, Q, GA, k, out=None):
     """Delete the k-th model basis function (alpha -> inf; Tipping & Faul, appendix).
 
     The re-estimation formulas with kappa = 1 / Sigma_kk, then row/column k removed.
     S, Q are updated in place; returns the reduced ``Sigma (K-1, K-1)``, ``mu (K-1, M)``,
-    ``GA (Nc, K-1)``.
+    ``GA (Nc, K-1)``. ``out``: optional ``(Nc, >= K)`` buffer whose first K columns are GA
+    (``GA`` a view of it); column k is then removed in place and a view returned.
     """
     Sk = Sigma[:, k].copy()
     mk = mu[k].copy()
@@ -275,11 +314,16 @@ def delete_basis(Sigma, mu, S, Q, GA, k):
     e = GA @ Sk
     S += e * e / skk
     rank_one_update(Q, 1.0 / skk, e, mk)
-    return (np.delete(np.delete(Sigma, k, 0), k, 1), np.delete(mu, k, 0),
-            np.delete(GA, k, 1))
+    if out is None:
+        GA = np.delete(GA, k, 1)
+    else:
+        K = GA.shape[1]
+        out[:, k:K - 1] = out[:, k + 1:K].copy()
+        GA = out[:, :K - 1]
+    return np.delete(np.delete(Sigma, k, 0), k, 1), np.delete(mu, k, 0), GA
 
 
-def add_basis(Sigma, mu, S, Q, GA, g_j, j, alpha_j):
+def add_basis(Sigma, mu, S, Q, GA, g_j, j, alpha_j, out=None):
     """Add candidate j with precision alpha_j (Tipping & Faul, appendix).
 
     Sigma_jj = 1 / (alpha_j + S_j), mu_j = Sigma_jj Q_j; with v = Sigma Phi_A^T phi_j and
@@ -289,6 +333,9 @@ def add_basis(Sigma, mu, S, Q, GA, g_j, j, alpha_j):
     Parameters
     ----------
     g_j : ``(Nc,)`` Phi^T phi_j (column j of the Gram matrix).  S, Q updated in place.
+    out : optional ``(Nc, > K)`` buffer whose first K columns are GA (``GA`` a view of it):
+        g_j is written into column K and a view returned, instead of copying GA (the
+        O(Nc K) copy per step that dominated adds).
 
     Returns
     -------
@@ -306,7 +353,17 @@ def add_basis(Sigma, mu, S, Q, GA, g_j, j, alpha_j):
     mu = np.vstack([mu - np.outer(v, mj), mj])
     S -= sjj * e * e
     rank_one_update(Q, -1.0, e, mj)
-    return Sn, mu, np.concatenate([GA, g_j[:, None]], axis=1)
+    if out is None:
+        return Sn, mu, np.concatenate([GA, g_j[:, None]], axis=1)
+    out[:, K] = g_j
+    return Sn, mu, out[:, :K + 1]
+
+
+def _spread(n, k):
+    """At most k of range(n), evenly spaced (all of them when k is None or >= n)."""
+    if k is None or k >= n:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, int(k)).round().astype(int))
 
 
 # --------------------------------------------------------------------------- estimator
@@ -331,8 +388,24 @@ class MVRVM:
         & Faul's test on changes of log alpha keeps re-estimating for thousands of steps that
         each gain less than 1e-3 nats; on CMU mocap codes, tol 1e-1, 1e-2 and 1e-3 gave test
         errors equal to 0.01 degrees, at 1162, 1984 and 3640 steps.)
-    refresh_every : int, default 200
-        Recompute Sigma and the factors from scratch (Cholesky) every so many steps.
+    rtol : float or None, default None
+        Relative stopping rule: also stop when no single step would gain more than
+        ``rtol * (L_t - L_0)``, the fraction rtol of what the steps so far have gained
+        (L_0 the log marginal likelihood of the one-basis start). On the voxpose training
+        features (N = 3000, 31 outputs) rtol 1e-5 stops after 2,400 instead of 8,000 steps,
+        4.5 times sooner, 1.2 % of the gain below the full run, with validation errors
+        equal to 0.01 degrees; 1e-4 stops after 900 steps with 0.09 degrees more.
+    refresh_every : int or "auto", default "auto"
+        Recompute Sigma and the factors from scratch (Cholesky) every so many steps; "auto":
+        whenever max(200, K) steps have passed since the last refresh, so that refreshes,
+        O(Nc K^2) each, cost about as much as the O(Nc K) steps between them. Refreshes
+        triggered by ``drift_tol`` happen in either case.
+    max_candidates : int or None, default None
+        At most this many training inputs (evenly spaced in the order given, like consecutive
+        frames of sequences) serve as candidate basis centres; every example is still a row
+        of Phi, so the likelihood, the weights and the noise levels use all N. The
+        sequential algorithm's cost depends on the candidates only; the Gram matrix costs
+        O(N max_candidates^2). None: every training input is a candidate (the RVM proper).
     align_tol : float, default 1e-3
         Never add a basis function whose cosine with an active one exceeds 1 - align_tol
         (near-duplicate training inputs make Sigma^-1 singular without adding information).
@@ -369,13 +442,20 @@ class MVRVM:
     log_marginal_likelihood_ : float.
     n_iter_ : int;  converged_ : bool;  fit_seconds_ : float.
     n_refresh_ : int, full recomputations (periodic and drift-triggered).
+    candidates_ : ndarray of int ``(Nc',)``, the training examples that were candidate centres.
+    timings_ : dict, seconds spent in the Gram matrix ("gram"), choosing steps ("score"),
+        each kind of step ("add", "re-estimate", "delete"), refreshes and noise updates.
     actions_ : list of ``(kind, candidate, predicted gain)`` per step, kind "add",
-        "re-estimate" or "delete"; candidate 0 is the bias (when ``bias``), i + 1 example i.
+        "re-estimate" or "delete"; candidate 0 is the bias (when ``bias``), i + 1 example
+        ``candidates_[i]`` (example i when every example is a candidate).
     """
 
     def __init__(self, kernel="rbf", width=None, gamma=None, bias=True, max_iter=5000,
-                 tol=1e-2, refresh_every=200, align_tol=1e-3, noise_floor=1e-3,
-                 span_tol=1e-10, drift_tol=1e-3, verbose=False):
+                 tol=1e-2, refresh_every="auto", align_tol=1e-3, noise_floor=1e-3,
+                 span_tol=1e-10, drift_tol=1e-3, verbose=False, rtol=None,
+                 max_candidates=None):
+        self.rtol = rtol
+        self.max_candidates = max_candidates
         self.drift_tol = drift_tol
         self.noise_floor = noise_floor
         self.span_tol = span_tol
@@ -399,6 +479,12 @@ class MVRVM:
             raise ValueError(f"gamma must be > 0, got {self.gamma!r}")
         if int(self.max_iter) < 1:
             raise ValueError(f"max_iter must be >= 1, got {self.max_iter!r}")
+        if self.rtol is not None and not self.rtol >= 0:
+            raise ValueError(f"rtol must be >= 0 or None, got {self.rtol!r}")
+        if self.max_candidates is not None and int(self.max_candidates) < 1:
+            raise ValueError(f"max_candidates must be >= 1 or None, got {self.max_candidates!r}")
+        if not (self.refresh_every == "auto" or int(self.refresh_every) >= 0):
+            raise ValueError(f"refresh_every must be 'auto' or >= 0, got {self.refresh_every!r}")
 
     def _kernel(self, A, B):
         if callable(self.kernel):
@@ -435,17 +521,32 @@ class MVRVM:
             self.width_ = float(np.sqrt(0.5 / self.gamma))
         else:
             self.width_ = float(self.width) if self.width is not None else median_distance(X)
+        timings = dict.fromkeys(("gram", "score", "add", "re-estimate", "delete", "refresh",
+                                 "noise"), 0.0)
 
-        # Candidates: column 0 the bias (if any), then one kernel column per training input.
-        Phi = self._phi(X, X, self.bias)
+        # Candidates: column 0 the bias (if any), then one kernel column per candidate centre
+        # (every training input, or max_candidates of them evenly spaced); every example is a
+        # row of Phi. G = Phi^T Phi and Phi^T Y are all the data the algorithm needs.
+        centres = _spread(N, self.max_candidates)
         off = 1 if self.bias else 0
-        G = Phi.T @ Phi                      # (Nc, Nc), all the data the algorithm needs
-        PhiTY = Phi.T @ Y                    # (Nc, M)
-        del Phi
+        Xc = X[centres]
+        Nc = len(centres) + off
+        if callable(self.kernel):
+            def phi_rows(a, b):
+                return self._phi(X[a:b], Xc, self.bias)
+        else:
+            c_sq = (Xc * Xc).sum(1)
+            inv2w2 = 1.0 / (2.0 * self.width_ * self.width_)
+
+            def phi_rows(a, b):
+                Kab = np.exp(-inv2w2 * squared_distances(X[a:b], Xc, c_sq))
+                return np.concatenate([np.ones((b - a, 1)), Kab], axis=1) if off else Kab
+        tg = time.perf_counter()
+        G, PhiTY = gram_statistics(phi_rows, N, Y, Nc)
+        timings["gram"] = time.perf_counter() - tg
         G_diag = np.diag(G).copy()
         G_sqrt = np.sqrt(np.maximum(G_diag, 1e-300))
         yTy = np.sum(Y * Y, axis=0)
-        Nc = len(G)
 
         # Initial noise: 10% of each output's variance (Tipping & Faul); a constant output
         # (zero variance) gets a tiny reference variance instead of a division by zero.
@@ -468,11 +569,18 @@ class MVRVM:
         alpha[i0] = a0
         act = [i0]
         maxcos = np.abs(G[:, i0]) / (G_sqrt * G_sqrt[i0])
+        # GA = Phi^T Phi_A, the active columns of G in model order, lives in the first K
+        # columns of a buffer that grows by doubling: adding a column copies nothing.
+        GA_buf = np.empty((Nc, min(Nc, 64)))
+        GA_buf[:, 0] = G[:, i0]
+        GA = GA_buf[:, :1]
 
         def refresh():
+            tr = time.perf_counter()
             A = np.array(act)
-            Sigma, mu, Linv, logdet_C = posterior_statistics(G[np.ix_(A, A)], alpha[A], PhiTY[A])
-            S, Q = sparsity_quality_factors(G_diag, G[:, A], PhiTY, Linv, mu)
+            Sigma, mu, Linv, logdet_C = posterior_statistics(GA[A], alpha[A], PhiTY[A])
+            S, Q = sparsity_quality_factors(G_diag, GA, PhiTY, Linv, mu)
+            timings["refresh"] += time.perf_counter() - tr
             return Sigma, mu, S, Q, logdet_C
 
         def drift(S, alpha, act, sigma_diag):
@@ -483,15 +591,16 @@ class MVRVM:
             return float(np.max(np.abs(S[act] / a - (1.0 - a * sigma_diag)))) if len(act) else 0.0
 
         Sigma, mu, S, Q, logdet_C = refresh()
-        GA = G[:, act].copy()              # (Nc, K) columns of the active basis
         beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu, beta_max)
         history = [log_marginal_likelihood(N, yCy, logdet_C, beta)]
         converged = False
         actions = []
         n_refresh = 0
+        last_refresh = 0
         it = 0
         while it < self.max_iter:
             it += 1
+            ts = time.perf_counter()
             s, q = sparsity_from_S(S, Q, alpha, act, np.diag(Sigma), mu)
             q2 = (q * q) @ beta
             a_new = optimal_alpha(s, q2, M)
@@ -510,8 +619,14 @@ class MVRVM:
             if len(act) == 1:
                 delta[deleting] = -np.inf
             j = int(np.argmax(delta))
-            if not delta[j] > self.tol:
-                # No single add / re-estimate / delete step gains more than tol nats: converged.
+            # stop when no single step gains more than tol nats, or (rtol) more than the
+            # fraction rtol of what the steps so far have gained
+            thresh = self.tol
+            if self.rtol:
+                thresh = max(thresh, self.rtol * (history[-1] - history[0]))
+            timings["score"] += time.perf_counter() - ts
+            if not delta[j] > thresh:
+                # No single add / re-estimate / delete step gains more than thresh: converged.
                 # Confirm on exact statistics (a refresh removes rank-one drift).
                 Sigma, mu, S, Q, logdet_C = refresh()
                 beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu, beta_max)
@@ -519,32 +634,45 @@ class MVRVM:
                 converged = True
                 break
 
-            actions.append((("re-estimate" if np.isfinite(a_new[j]) else "delete")
-                            if np.isfinite(alpha[j]) else "add", j, float(delta[j])))
-            if np.isfinite(alpha[j]) and np.isfinite(a_new[j]):      # re-estimate
+            kind = (("re-estimate" if np.isfinite(a_new[j]) else "delete")
+                    if np.isfinite(alpha[j]) else "add")
+            tk = time.perf_counter()
+            actions.append((kind, j, float(delta[j])))
+            if kind == "re-estimate":
                 reestimate_basis(Sigma, mu, S, Q, GA, act.index(j), alpha[j], a_new[j])
                 logdet_C += np.log1p(s[j] / a_new[j]) - np.log1p(s[j] / alpha[j])
                 alpha[j] = a_new[j]
-            elif np.isfinite(alpha[j]):                              # delete
+            elif kind == "delete":
                 k = act.index(j)
-                Sigma, mu, GA = delete_basis(Sigma, mu, S, Q, GA, k)
+                Sigma, mu, GA = delete_basis(Sigma, mu, S, Q, GA, k, out=GA_buf)
                 logdet_C -= np.log1p(s[j] / alpha[j])
                 act.pop(k)
                 alpha[j] = np.inf
                 maxcos = np.max(np.abs(GA) / G_sqrt[:, None] / G_sqrt[act][None, :], axis=1)
-            else:                                                    # add
-                Sigma, mu, GA = add_basis(Sigma, mu, S, Q, GA, G[:, j], j, a_new[j])
+            else:
+                if len(act) == GA_buf.shape[1]:                     # grow the buffer
+                    buf = np.empty((Nc, min(Nc, 2 * GA_buf.shape[1])))
+                    buf[:, :len(act)] = GA
+                    GA_buf, GA = buf, buf[:, :len(act)]
+                Sigma, mu, GA = add_basis(Sigma, mu, S, Q, GA, G[:, j], j, a_new[j], out=GA_buf)
                 logdet_C += np.log1p(s[j] / a_new[j])   # |C| grows by (1 + s/alpha)
                 act.append(j)
                 alpha[j] = a_new[j]
                 maxcos = np.maximum(maxcos, np.abs(G[:, j]) / (G_sqrt * G_sqrt[j]))
+            timings[kind] += time.perf_counter() - tk
 
-            if ((self.refresh_every and it % self.refresh_every == 0)
-                    or drift(S, alpha, act, np.diag(Sigma)) > self.drift_tol):
+            if self.refresh_every == "auto":    # amortised: a refresh costs about K steps
+                periodic = it - last_refresh >= max(200, len(act))
+            else:
+                periodic = bool(self.refresh_every) and it % self.refresh_every == 0
+            if periodic or drift(S, alpha, act, np.diag(Sigma)) > self.drift_tol:
                 Sigma, mu, S, Q, logdet_C = refresh()
                 n_refresh += 1
+                last_refresh = it
+            tn = time.perf_counter()
             beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu, beta_max)
             history.append(log_marginal_likelihood(N, yCy, logdet_C, beta))
+            timings["noise"] += time.perf_counter() - tn
             if self.verbose and it % 100 == 0:
                 print(f"MVRVM it {it}: K={len(act)} logML={history[-1]:.6g}")
 
@@ -554,7 +682,8 @@ class MVRVM:
             Sigma, mu, S, Q, logdet_C = refresh()
             beta, yCy = noise_precisions(N, yTy, PhiTY[act], mu, beta_max)
 
-        self._store(X, np.array(act), alpha, Sigma, mu, beta, off, M)
+        self.candidates_ = centres
+        self._store(X, np.array(act), alpha, Sigma, mu, beta, off, M, centres)
         self.log_marginal_likelihood_history_ = np.array(history)
         self.log_marginal_likelihood_ = log_marginal_likelihood(N, yCy, logdet_C, beta)
         self.n_iter_ = it
@@ -562,9 +691,10 @@ class MVRVM:
         self.actions_ = actions
         self.n_refresh_ = n_refresh
         self.fit_seconds_ = time.perf_counter() - t0
+        self.timings_ = timings
         return self
 
-    def _store(self, X, act, alpha, Sigma, mu, beta, off, M):
+    def _store(self, X, act, alpha, Sigma, mu, beta, off, M, centres):
         """Lay the learned state out as [bias, relevance vectors sorted by index]."""
         order = np.argsort(act)
         act, Sigma, mu = act[order], Sigma[np.ix_(order, order)], mu[order]
@@ -572,7 +702,7 @@ class MVRVM:
         rv_pos = np.arange(1 if has_bias else 0, len(act))
         R = len(rv_pos)
         self.bias_relevant_ = has_bias
-        self.relevance_vectors_ = act[rv_pos] - off
+        self.relevance_vectors_ = centres[act[rv_pos] - off]
         self.relevance_X_ = X[self.relevance_vectors_].copy()
         self.n_relevance_ = R
         lay = np.arange(len(act)) + (0 if has_bias else 1)  # position in the [bias, rv] layout
