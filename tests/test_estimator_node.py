@@ -240,3 +240,14 @@ def test_missing_or_damaged_model_one_line_exit_2(tmp_path, content, problem):
     assert r.returncode == 2
     lines = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip()]
     assert len(lines) == 1 and str(model) in lines[0] and problem in lines[0], lines
+
+
+@pytest.mark.parametrize("param, problem", [("turns:=3", "parameter 'turns'"),
+                                            ("threads:=0", "parameter 'threads'")])
+def test_bad_turns_or_threads_one_line_exit_2(tmp_path, param, problem):
+    r = subprocess.run([sys.executable, "-m", "voxpose_ros.estimator", "--ros-args", "-p", param],
+                       env=node_env(tmp_path), capture_output=True, text=True, timeout=60,
+                       cwd=tmp_path)
+    assert r.returncode == 2
+    lines = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip()]
+    assert len(lines) == 1 and problem in lines[0], lines

@@ -179,3 +179,72 @@ def test_fast_paths_equal_the_reference_on_the_bundled_model(bags):
     np.testing.assert_allclose(est.joint_positions(angles, root, heights),
                                est.joint_positions(angles, root, heights, method="reference"),
                                rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------- quarter turns
+def test_half_turn_rolls_the_azimuth_bins_exactly(bags):
+    """The frame turned 180 degrees about z, described at the turned basis voxels, is the
+    frame's descriptors with the azimuth axis rolled by n_a / 2 (what turns=2 uses)."""
+    from voxpose_core.carve import carve_bag
+    from voxpose_core.pipeline import turn_descriptors, turn_grid
+    from voxpose_core.surface import basis_voxels, surface_voxels
+
+    est = PoseEstimator.load()
+    sc = est.describer.sc
+    for g in carve_bag(str(bags["t"]))["grids"][::5]:
+        l, h = g.voxel_size, 60 * g.voxel_size
+        surf = surface_voxels(g.occupancy)
+        basis = basis_voxels(surf, n=200)
+        t_surf, t_basis = (np.column_stack([g.shape[0] - 1 - v[:, 0], g.shape[1] - 1 - v[:, 1],
+                                            v[:, 2]]) for v in (surf, basis))
+        want = sc.describe(t_surf, t_basis, l, h)
+        np.testing.assert_allclose(turn_descriptors(sc.describe(surf, basis, l, h), 2, 10), want,
+                                   rtol=1e-12, atol=1e-12)
+        # and a quarter turn of the grid is a quarter turn of the surface
+        q = surface_voxels(turn_grid(g, 1).occupancy)
+        assert len(q) == len(surf)
+    assert turn_descriptors(np.zeros((3, 200)), 1, 10) is None  # 90 deg is not a roll at n_a=10
+
+
+def test_a_quarter_turn_of_the_frame_turns_the_estimated_heading(bags):
+    """The regressor, shown the frame turned by k quarter turns (x towards y), estimates the
+    heading k 90 degrees on: the sign that set_turns turns its hypotheses back by."""
+    from voxpose_core.carve import carve_bag
+    from voxpose_core.pipeline import turn_grid
+
+    est = PoseEstimator.load()
+    hi = names.HEADING_INDEX
+    grids = carve_bag(str(bags["t"]))["grids"]
+    for k in (1, 2, 3):
+        d = [est.predict_angles(turn_grid(g, k))[0][hi] - est.predict_angles(g)[0][hi]
+             for g in grids]
+        d = np.degrees(np.angle(np.exp(1j * (np.array(d) - k * np.pi / 2))))
+        assert np.median(np.abs(d)) < 20, (k, d)
+
+
+@pytest.mark.parametrize("turns", [2, 4])
+def test_turns_batch_path_equals_the_single_frame_path(bags, turns):
+    from voxpose_core.carve import carve_bag
+
+    est = PoseEstimator.load().set_turns(turns)
+    assert est.turns == turns
+    b = observe_bag(bags["t"], est.config, turns=turns)
+    assert all(len(o.turned) == turns - 1 for o in b.observations)
+    a_batch, j_batch = est.predict_observations(b.observations)
+    grids = carve_bag(str(bags["t"]))["grids"]
+    assert len(grids) == len(a_batch)
+    for g, a, j in zip(grids, a_batch, j_batch):
+        a1, j1 = est.predict(g)
+        np.testing.assert_allclose(a1, a, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(j1, j, rtol=0, atol=1e-6)
+    one = PoseEstimator.load()
+    a0, _ = one.predict_observations(observe_bag(bags["t"], one.config).observations)
+    assert 0 < np.abs(np.angle(np.exp(1j * (a_batch - a0)))).max() < 1.0  # a change, not chaos
+
+
+def test_turns_refused_when_not_a_lattice_symmetry(tmp_path, capsys):
+    with pytest.raises(ValueError, match="turns"):
+        PoseEstimator.load().set_turns(3)
+    with pytest.raises(Exception, match="turns"):
+        EstimatorConfig(turns=3).check()
+    assert PoseEstimator.load().set_turns(0).turns == 1  # the bundled model's

@@ -74,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
         e = parsers[name]
         e.add_argument("--model", default=None, help="model file (default: the bundled one)")
         e.add_argument("--bag", required=True)
+        e.add_argument("--turns", type=int, default=0, choices=(0, 1, 2, 4),
+                       help="quarter-turn hypotheses averaged per frame (1, 2, 4; default 0: "
+                       "the model's, 1 for the bundled one); 2 and 4 are more accurate, slower")
     parsers["estimate"].add_argument("--out", required=True)
     parsers["evaluate"].add_argument("--json", action="store_true", help="print one JSON object")
 

@@ -58,6 +58,7 @@ class EstimatorConfig:
     mvrvm_tol: float = 1e-2
     mvrvm_max_iter: int = 10000
     seed: int = 0
+    turns: int = 1                   # quarter-turn hypotheses at test time: 1, 2 or 4 (TURNS)
 
     @classmethod
     def from_dict(cls, d: dict, source="config") -> "EstimatorConfig":
@@ -78,6 +79,8 @@ class EstimatorConfig:
         for k in ("n_components", "n_latent", "n_basis", "n_r", "n_e", "n_a", "max_train_frames"):
             if int(getattr(self, k)) < 1:
                 raise VoxposeError(f"{source}: {k} must be >= 1")
+        if int(self.turns) not in TURNS:
+            raise VoxposeError(f"{source}: turns must be one of {sorted(TURNS)}, got {self.turns}")
         if not 0 < self.pose_variance <= 1:
             raise VoxposeError(f"{source}: pose_variance must be in (0, 1]")
 
@@ -90,6 +93,35 @@ class FrameObservation:
     descriptors: np.ndarray  # (B, n_r n_e n_a)
     centroid: np.ndarray     # (3,) world centroid of the occupied voxels
     height: float            # subject height h = divisions * l
+    turned: tuple = ()       # descriptors of the frame turned by TURNS[n][1:] quarter turns
+
+
+# Quarter turns about +z (x towards y) of the hypotheses of ``turns`` = 1, 2, 4: the rotations
+# that map the voxel lattice onto itself (module ``Describer``, ``PoseEstimator.predict_angles``).
+TURNS = {1: (0,), 2: (0, 2), 4: (0, 1, 2, 3)}
+
+
+def turn_descriptors(desc: np.ndarray, k: int, n_a: int):
+    """Descriptors of the frame turned by ``k`` quarter turns about +z, when that is a roll of
+    the azimuth axis (``k * n_a / 4`` an integer: 180 degrees for n_a = 10), else None.
+
+    The 3DSC is equivariant under the grid-preserving rotations about z whose angle is a
+    multiple of ``360 / n_a`` (shape_context module docstring): a voxel at azimuth phi moves to
+    phi + k 90 degrees, its vote by ``k n_a / 4`` bins. The basis voxels turn with the frame.
+    """
+    if (k * n_a) % 4:
+        return None
+    shift = (k * n_a) // 4
+    return np.roll(desc.reshape(len(desc), -1, n_a), shift, axis=-1).reshape(desc.shape)
+
+
+def turn_grid(grid, k: int):
+    """The grid turned by ``k`` quarter turns about +z (x towards y): the voxel array rotated,
+    the same origin and voxel size (only shapes relative to the grid matter to a descriptor)."""
+    from .grid import VoxelGrid
+
+    occ = np.ascontiguousarray(np.rot90(grid.occupancy, k, axes=(0, 1)))
+    return VoxelGrid(grid.origin, grid.voxel_size, occ)
 
 
 class Describer:
@@ -104,9 +136,28 @@ class Describer:
                                  r_min_factor=config.r_min_factor, n_r=config.n_r,
                                  n_e=config.n_e, n_a=config.n_a, soft=config.soft)
 
-    def __call__(self, grid, method: str = "fast") -> FrameObservation:
+    def __call__(self, grid, method: str = "fast", turns: int = 1) -> FrameObservation:
         """``method="reference"`` runs the slow reference paths (sparse 3DSC product, the
-        centroid over the whole grid); ``"fast"`` gives the same observation to round-off."""
+        centroid over the whole grid); ``"fast"`` gives the same observation to round-off.
+
+        ``turns`` (1, 2 or 4): also the descriptors of the frame turned by the other quarter
+        turns of ``TURNS[turns]`` (``turned``): by rolling the azimuth bins where that is exact
+        (180 degrees), else by describing the turned grid."""
+        obs = self._describe(grid, method)
+        if int(turns) == 1:
+            return obs
+        if int(turns) not in TURNS:
+            raise ValueError(f"turns must be one of {sorted(TURNS)}, got {turns}")
+        n_a = self.config.n_a
+        turned = []
+        for k in TURNS[int(turns)][1:]:
+            d = turn_descriptors(obs.descriptors, k, n_a)
+            turned.append(d if d is not None else self._describe(turn_grid(grid, k),
+                                                                 method).descriptors)
+        obs.turned = tuple(turned)
+        return obs
+
+    def _describe(self, grid, method: str) -> FrameObservation:
         from .surface import basis_voxels, occupied_box, surface_voxels
 
         occ = grid.occupancy
@@ -277,12 +328,64 @@ class PoseEstimator:
         if not hasattr(self, "regressor_"):
             raise ModelError("the estimator is not trained (no model loaded)")
 
+    @property
+    def turns(self) -> int:
+        """Quarter-turn hypotheses per frame at prediction (1, 2 or 4): the model's
+        ``config.turns`` unless :meth:`set_turns` chose another."""
+        return int(getattr(self, "_turns", None) or self.config.turns)
+
+    def set_turns(self, n) -> "PoseEstimator":
+        """Predict each frame from ``n`` hypotheses (1, 2 or 4; 0 or None: the model's).
+
+        The descriptor is world-aligned, so the regressor sees the frame as it stands; the
+        lattice also maps onto itself under quarter turns about the vertical, so the frame
+        turned by k 90 degrees is as real an input, whose pose is the frame's with the heading
+        k 90 degrees on. ``turns`` hypotheses (k in ``TURNS[turns]``) are regressed, turned
+        back (heading, root offset) and averaged (circular mean of every angle): the errors
+        of a front/back confusion that one orientation makes are outvoted. Cost: the features
+        and the regression ``turns`` times, the 3DSC once (2) or three times (4)."""
+        n = int(n or 0)
+        if n and n not in TURNS:
+            raise ValueError(f"turns must be one of {sorted(TURNS)} (0: the model's), got {n}")
+        self._turns = n or None
+        return self
+
     def predict_observations(self, observations):
-        """Angles (N, 42) and joint positions (N, 14, 3) of many frames."""
+        """Angles (N, 42) and joint positions (N, 14, 3) of many frames (their ``turned``
+        descriptors too: :meth:`set_turns`)."""
         self._check_fitted()
-        X = self.feature_vectors(observations)
-        Y = self.regressor_.predict(X)
-        return self._decode(Y, observations)
+        angles, root, scale = self._angles_of(observations)
+        return angles, self.joint_positions(angles, root, scale)
+
+    def _angles_of(self, observations):
+        """Angles (N, 42), roots (N, 3) and skeleton heights (N,) of observations, combining
+        the quarter-turn hypotheses that every observation carries (``turned``)."""
+        ks = TURNS[1 + len(observations[0].turned)] if observations else (0,)
+        if any(len(o.turned) != len(ks) - 1 for o in observations):
+            raise ValueError("observations described with different turns")
+        X = [self.feature_vectors(observations)]
+        for j in range(1, len(ks)):
+            desc, idx = _stack([FrameObservation(o.turned[j - 1], o.centroid, o.height)
+                                for o in observations])
+            X.append(self.features_.transform_sets(desc, idx, n_frames=len(observations)))
+        Y = self.regressor_.predict(np.concatenate(X)).reshape(len(ks), len(observations), -1)
+        M = self.pose_pca_.n_components_
+        angles = self.pose_pca_.inverse_transform(Y[:, :, :M].reshape(-1, M)).reshape(
+            len(ks), len(observations), -1)
+        offsets = Y[:, :, M:M + 3].copy()
+        if len(ks) > 1:
+            for j, k in enumerate(ks):  # turn each hypothesis back by -k quarter turns
+                angles[j, :, names.HEADING_INDEX] -= k * np.pi / 2
+                c, s_ = np.round(np.cos(k * np.pi / 2)), np.round(np.sin(k * np.pi / 2))
+                x, y = offsets[j, :, 0].copy(), offsets[j, :, 1].copy()
+                offsets[j, :, 0], offsets[j, :, 1] = c * x + s_ * y, -s_ * x + c * y
+            angles = np.arctan2(np.sin(angles).sum(0), np.cos(angles).sum(0))
+        else:
+            angles = angles[0]
+        h = np.array([o.height for o in observations])
+        cent = np.stack([o.centroid for o in observations])
+        root = cent + offsets.mean(axis=0) * h[:, None]
+        return angles, root, h * self.height_ratio_
 
     def _decode(self, Y, observations):
         M = self.pose_pca_.n_components_
@@ -323,7 +426,10 @@ class PoseEstimator:
         first part of :meth:`predict`, for a caller that publishes the angles before the
         joints. ``joint_positions(angles, root, height)[0]`` are :meth:`predict`'s joints."""
         self._check_fitted()
-        obs = self.describer(grid)
+        obs = self.describer(grid, turns=self.turns)
+        if obs.turned:
+            angles, root, scale = self._angles_of([obs])
+            return angles[0], root[0], scale[0]
         x = self.features_.transform_set(obs.descriptors)[None]  # eq. 5, one frame
         Y = self.regressor_.predict(x)
         M = self.pose_pca_.n_components_
@@ -669,8 +775,9 @@ class BagObservations:
     describe_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-def observe_bag(path, config: EstimatorConfig, min_views=None) -> BagObservations:
-    """Carve (or read ``/voxels`` of) every frame of a bag and describe it."""
+def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1) -> BagObservations:
+    """Carve (or read ``/voxels`` of) every frame of a bag and describe it (``turns``: with
+    the quarter-turn hypotheses, :meth:`Describer.__call__`)."""
     from .bag import BagReader
     from .carve import AdaptiveCarver
     from .rig import capture_volume
@@ -692,7 +799,7 @@ def observe_bag(path, config: EstimatorConfig, min_views=None) -> BagObservation
             t1 = time.perf_counter()
             if grid.count == 0:
                 continue
-            obs.append(describer(grid))
+            obs.append(describer(grid, turns=turns))
             t2 = time.perf_counter()
             tc.append(1e3 * (t1 - t0))
             td.append(1e3 * (t2 - t1))
@@ -706,7 +813,7 @@ def observe_bag(path, config: EstimatorConfig, min_views=None) -> BagObservation
             gt = dict(zip(s.tolist(), a))
         for stamp, grid in reader.voxel_grids(names.VOXELS_TOPIC):
             t1 = time.perf_counter()
-            obs.append(describer(grid))
+            obs.append(describer(grid, turns=turns))
             td.append(1e3 * (time.perf_counter() - t1))
             stamps.append(stamp)
             angles.append(gt.get(stamp))
@@ -817,7 +924,7 @@ def run_train(args) -> int:
 def estimate_bag(est: PoseEstimator, path):
     """Run the estimator over a bag: (BagObservations, angles (F,42), joints (F,14,3), seconds)."""
     t0 = time.perf_counter()
-    b = observe_bag(path, est.config)
+    b = observe_bag(path, est.config, turns=est.turns)
     if not b.observations:
         raise VoxposeError(f"{path}: no frames could be carved")
     t1 = time.perf_counter()
@@ -830,7 +937,7 @@ def run_estimate(args) -> int:
     from .bag import BagWriter
     from .outputs import atomic_output, check_output
 
-    est = PoseEstimator.load(args.model)
+    est = PoseEstimator.load(args.model).set_turns(getattr(args, "turns", 0))
     out = check_output(args.out)
     b, angles, joints, t = estimate_bag(est, args.bag)
     with atomic_output(out) as tmp, BagWriter(str(tmp), name=out) as w:
@@ -862,7 +969,7 @@ def evaluate(est: PoseEstimator, path) -> dict:
 
 
 def run_evaluate(args) -> int:
-    est = PoseEstimator.load(args.model)
+    est = PoseEstimator.load(args.model).set_turns(getattr(args, "turns", 0))
     r = evaluate(est, args.bag)
     if args.json:
         keys = ("frames", "mean_rms_deg", "per_joint_rms_deg", "heading_rms_deg",

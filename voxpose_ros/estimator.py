@@ -44,8 +44,11 @@ one the carver leaves idle while a frame is estimated; results are the same bit 
 ``latency_ms`` is capture stamp -> JointState published, ``arrival_ms`` capture stamp -> grid
 received.
 
+Accuracy for time: ``turns: 2`` or ``4`` predicts each frame from 2 or 4 quarter turns of it and
+averages them (``PoseEstimator.set_turns``; the bundled model's default is 1).
+
 Parameters: ``model``, ``queue_depth``, ``reliability``, ``status_period``, ``summary_period``,
-``threads``. See ``config/estimator.yaml``.
+``threads``, ``turns``. See ``config/estimator.yaml``.
 """
 
 from __future__ import annotations
@@ -80,6 +83,7 @@ DEFAULTS = {
     "status_period": 1.0,
     "summary_period": 10.0,
     "threads": 2,
+    "turns": 0,
 }
 DESCRIPTIONS = {
     "model": "the model file (.npz); empty: the model bundled with voxpose",
@@ -89,6 +93,8 @@ DESCRIPTIONS = {
     "status_period": "seconds between JSON status messages on /voxpose/status",
     "summary_period": "seconds between summary log lines (0: only at shutdown)",
     "threads": "threads describing a frame's basis voxels (1: the worker thread alone)",
+    "turns": "quarter-turn hypotheses averaged per frame: 1, 2 or 4 (0: the model's); more "
+             "accurate, 2 costs ~3.5 ms a frame more, 4 ~20 ms",
 }
 
 
@@ -111,6 +117,10 @@ class Estimator(Node):
         self.model_path = p["model"] or str(DEFAULT_MODEL)
         self._est = PoseEstimator.load(self.model_path)  # ModelError: one line, exit code 2
         self._est.set_threads(p["threads"])
+        try:
+            self._est.set_turns(p["turns"])
+        except ValueError as e:
+            raise runtime.ParameterError(f"parameter 'turns': {e}") from None
         self._joint_states = self.create_publisher(runtime.message_class(
             "sensor_msgs/msg/JointState"), names.JOINT_STATES_TOPIC, qos.stream_qos(10))
         self._joints = self.create_publisher(runtime.message_class(
