@@ -51,6 +51,25 @@ def synthetic(n, d=200, M=8, latent=3, seed=0, noise=None):
     return X, F, F + rng.normal(0, 1, F.shape) * noise, noise
 
 
+def fit_options(Xtr, Ytr, Xte, Fte, width):
+    """The cost options of MVRVM.fit against the exact run with the old periodic refresh:
+    fit time ratio, steps, relevance vectors, test RMSE against the noise-free truth."""
+    runs = [("exact, refresh every 200 steps", {"refresh_every": 200}),
+            ("exact, refresh_every='auto'", {}),
+            ("rtol=1e-5", {"rtol": 1e-5}),
+            ("rtol=1e-5, max_candidates=N/2", {"rtol": 1e-5, "max_candidates": len(Xtr) // 2})]
+    base = None
+    for name, kw in runs:
+        m = MVRVM(width=width, **kw).fit(Xtr, Ytr)
+        base = base or m.fit_seconds_
+        h = m.log_marginal_likelihood_history_
+        err = np.sqrt(np.mean((m.predict(Xte) - Fte) ** 2))
+        print(f"  {name:32s}: {m.fit_seconds_:6.2f} s ({m.fit_seconds_ / base:4.2f}x), "
+              f"{m.n_iter_:5d} steps, {m.n_relevance_:4d} RVs, log ML gain {h[-1] - h[0]:9.1f}, "
+              f"test RMSE {err:.4f}; "
+              + ", ".join(f"{k} {v:.2f}" for k, v in m.timings_.items() if v >= 0.01))
+
+
 def turning_walk(n, turns, heading0, seed):
     rng = np.random.default_rng(seed)
     t = np.arange(n)
@@ -100,6 +119,8 @@ def main():
         m.predict(Xte)
     dt = (time.perf_counter() - t) / 10
     print(f"  predict: {nte / dt:.0f} frames/s")
+
+    fit_options(Xtr, Ytr, Xte, Fte, best)
 
     # Encoding end to end on a turning walk (heading through +-180 degrees several times).
     a_tr, x_tr = turning_walk(800, 3.0, 0.9 * np.pi, seed=0)

@@ -332,7 +332,8 @@ def add_basis(Sigma, mu, S, Q, GA, g_j, j, alpha_j, out=None):
 
     Parameters
     ----------
-    g_j : ``(Nc,)`` Phi^T phi_j (column j of the Gram matrix).  S, Q updated in place.
+    g_j : ``(Nc,)`` Phi^T phi_j (column j of the Gram matrix).  S, Q updated in place;
+        Sigma is overwritten (workspace).
     out : optional ``(Nc, > K)`` buffer whose first K columns are GA (``GA`` a view of it):
         g_j is written into column K and a view returned, instead of copying GA (the
         O(Nc K) copy per step that dominated adds).
@@ -347,7 +348,9 @@ def add_basis(Sigma, mu, S, Q, GA, g_j, j, alpha_j, out=None):
     e = g_j - GA @ v
     K = len(Sigma)
     Sn = np.empty((K + 1, K + 1))
-    Sn[:K, :K] = Sigma + sjj * np.outer(v, v)
+    # in place, then one copy: Sigma + sjj v v^T through temporaries cost three more passes
+    # over K x K (and fresh pages), more than the rest of the step for K in the thousands
+    Sn[:K, :K] = rank_one_update(Sigma, sjj, v, v)
     Sn[:K, K] = Sn[K, :K] = -sjj * v
     Sn[K, K] = sjj
     mu = np.vstack([mu - np.outer(v, mj), mj])
