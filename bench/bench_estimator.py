@@ -16,7 +16,9 @@ frame) so that both paths see the same machine load:
 Stage times are CPU time (``time.process_time``) per frame; the table gives their medians and
 the total is the median of the per-frame sums (voxels to pose: surface, basis, 3DSC, centroid,
 features, MVRVM, pose PCA, FK). ``predict`` is ``PoseEstimator.predict(grid)`` end to end. The
-paths' outputs are compared on every frame. Run with one BLAS thread::
+paths' outputs are compared on every frame. Last, ``predict`` with the quarter-turn hypotheses
+(``set_turns``: 1, 2, 4) and the live node's 3DSC threads (``set_threads``: 1, 2), CPU and wall
+time. Run with one BLAS thread::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_estimator.py [--frames 300] [--repeat 3]
 """
@@ -210,6 +212,21 @@ def main(argv=None) -> int:
     print(f"\nlargest differences new - old over all frames: descriptors {worst['desc']:.1e} "
           f"(relative), features {worst['features']:.1e}, angles {worst['angles']:.1e} rad, "
           f"joints {worst['joints']:.1e} m")
+    # the quarter-turn hypotheses (PoseEstimator.set_turns) and the live node's 3DSC threads
+    print("\nPoseEstimator.predict(grid), ms per frame: CPU (process) and wall, median")
+    for turns, threads in ((1, 1), (1, 2), (2, 1), (2, 2), (4, 1), (4, 2)):
+        est = PoseEstimator.load(args.model).set_turns(turns).set_threads(threads)
+        for g in grids[:3]:
+            est.predict(g)
+        cpu, wall = [], []
+        for g in grids:
+            a, w = pt(), time.perf_counter()
+            est.predict(g)
+            cpu.append(1e3 * (pt() - a))
+            wall.append(1e3 * (time.perf_counter() - w))
+        print(f"  turns {turns}, threads {threads}: CPU {np.median(cpu):6.2f}  wall "
+              f"{np.median(wall):6.2f}  ({1e3 / np.median(wall):.0f} frames/s)")
+        est.set_threads(1)
     return 0
 
 

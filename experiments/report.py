@@ -325,7 +325,10 @@ def write_report(R, md_path, fig_dir):
       "k2 = 0.08 on every camera (rendered through the distorted rays, carved through the distorted projection). "
       "The dead camera: camera 0's silhouettes replaced by empty images, carved k-of-n with `min_views=5`. "
       "Resolution: the grid carved at l = h/divisions and described with that l (R_min = 2 l changes), "
-      "with the model trained at 60. Noise levels: `voxpose_core/noise.py` specifications, seed "
+      "with the model trained at 60. *turns*: each frame predicted from 2 or 4 quarter turns of it "
+      "about the vertical, turned back and averaged (`PoseEstimator.set_turns`, `--turns`); the group "
+      "*rig, turns N* repeats the camera set-ups with them (% worse against the training rig with "
+      "them). Noise levels: `voxpose_core/noise.py` specifications, seed "
       f"{R['seed']}.")
     w("")
     w(f"![robustness]({rel(figs['robustness'])})")
@@ -409,11 +412,13 @@ def targets(R, w):
             others = min(rd["kmeans"][sel]["full_body"], rd["agarwal_triggs"][sel]["full_body"])
             rows.append((f"MPPCA ahead of k-means and Agarwal-Triggs ({name}, reduced scale)", mp,
                          mp < others))
-    rigs = [v for v in R["variants"] if v["group"] == "rig" and v["label"] != "train"]
-    if rigs:
-        worst = max(rigs, key=lambda v: v["pct_worse"])
-        rows.append((f"unseen rigs at most 15 % worse (worst: {worst['label']})",
-                     worst["pct_worse"], worst["pct_worse"] <= 15.0))
+    for grp in sorted({v["group"] for v in R["variants"] if v["group"].startswith("rig")}):
+        rigs = [v for v in R["variants"] if v["group"] == grp and v["label"] != "train"]
+        if rigs:
+            worst = max(rigs, key=lambda v: v["pct_worse"])
+            how = "" if grp == "rig" else f", {grp[5:]} against the training rig with them"
+            rows.append((f"unseen rigs at most 15 % worse (worst: {worst['label']}{how})",
+                         worst["pct_worse"], worst["pct_worse"] <= 15.0))
     w("## Issue 5's targets, checked")
     w("")
     w("| target | ours | met |")

@@ -75,7 +75,7 @@ SCALES = {
         "noise": ["salt=0.001,jitter=0.5", "salt=0.002,jitter=1,holes=1",
                   "salt=0.005,jitter=2,holes=2", "salt=0.01,jitter=3,holes=4"],
         "heights": [1.45, 1.55, 1.95, 2.05],
-        "divisions": [40, 50, 60, 80], "n_basis": [100, 200, 400],
+        "divisions": [40, 50, 60, 80], "n_basis": [100, 200, 400], "turns": [2, 4],
         "mvrvm_sizes": [250, 500, 1000, 1500],
     },
     "quick": {
@@ -89,7 +89,7 @@ SCALES = {
         "sweep_K": [50, 200], "sweep_voxel_divisions": [50, 60],
         "variant_trials": [["07_06", [0, 40]]],
         "noise": ["salt=0.002,jitter=1,holes=1"], "heights": [1.55],
-        "divisions": [50, 60], "n_basis": [100, 200],
+        "divisions": [50, 60], "n_basis": [100, 200], "turns": [2],
         "mvrvm_sizes": [100, 200],
     },
 }
@@ -221,17 +221,25 @@ def obs_job(args):
     gpath = grids_job((bag, carve, stride, root))
     grids, meta = load_grids(gpath)
     describer = Describer(EstimatorConfig(**desc))
+    turns = int(desc.get("turns", 1))  # the quarter-turn hypotheses' descriptors too
     descs, cents, hs, dms = [], [], [], []
+    turned = [[] for _ in range(turns - 1)]
     for g in grids:
         t0 = time.perf_counter()
-        o = describer(g)
+        o = describer(g, turns=turns)
         dms.append(1e3 * (time.perf_counter() - t0))
         descs.append(o.descriptors.astype(np.float32))
+        for j, d in enumerate(o.turned):
+            turned[j].append(d.astype(np.float32))
         cents.append(o.centroid)
         hs.append(o.height)
     counts = np.array([len(d) for d in descs], dtype=np.int64)
+    extra = {}
+    for j, ds in enumerate(turned):
+        extra[f"turned{j}"] = np.concatenate(ds)
+        extra[f"turned{j}_counts"] = np.array([len(d) for d in ds], dtype=np.int64)
     atomic_savez(path, desc=np.concatenate(descs), counts=counts, centroid=np.array(cents),
-                 height=np.array(hs), describe_ms=np.array(dms), **meta)
+                 height=np.array(hs), describe_ms=np.array(dms), **extra, **meta)
     return str(path)
 
 
@@ -246,6 +254,13 @@ def load_obs(path, step=1):
     desc = z["desc"]
     obs = [FrameObservation(desc[starts[i]:ends[i]], z["centroid"][i], float(z["height"][i]))
            for i in keep]
+    j = 0
+    while f"turned{j}" in z.files:  # quarter-turn hypotheses (obs_job with desc turns > 1)
+        e = np.cumsum(z[f"turned{j}_counts"])
+        t, b = z[f"turned{j}"], e - z[f"turned{j}_counts"]
+        for o, i in zip(obs, keep):
+            o.turned = o.turned + (t[b[i]:e[i]],)
+        j += 1
     out = {"obs": obs, "angles": z["angles"][keep], "joints": z["joints"][keep],
            "carve_ms": z["carve_ms"][keep], "describe_ms": z["describe_ms"][keep],
            "index": z["index"][keep], "n_cameras": int(z["n_cameras"])}
@@ -683,8 +698,15 @@ def run(args):
         carve_vars.append(("divisions", dv, c, dict(desc0, divisions=float(dv))))
     for nb in scale["n_basis"]:
         carve_vars.append(("n_basis", nb, carve0, dict(desc0, n_basis=int(nb))))
+    for tn in scale["turns"]:
+        carve_vars.append(("turns", tn, carve0, dict(desc0, turns=int(tn))))
+    # every camera set-up again with the quarter-turn hypotheses (PoseEstimator.set_turns)
+    t_max = max(scale["turns"])
+    turned_rigs = [("rig, turns %d" % t_max, name, dict(desc0, turns=t_max)) for name in rigs]
     with T("E observe variant bags"):
         ej = [(b, carve0, 1, desc0, str(cache_root)) for k in vbags for b in vbags[k]]
+        ej += [(b, carve0, 1, d, str(cache_root)) for _, name, d in turned_rigs
+               for b in vbags[("rig", name)]]
         ej += [(b, c, 1, d, str(cache_root)) for _, _, c, d in carve_vars for b in base_bags]
         ep = pmap(obs_job, ej, W)
     epm = {(j[0], json.dumps(j[1], sort_keys=True), json.dumps(j[3], sort_keys=True)): p
@@ -700,9 +722,14 @@ def run(args):
             R["variants"].append({"group": g, "label": lab, **ev(vbags[(g, lab)], carve0, desc0)})
         for g, lab, c, d in carve_vars:
             R["variants"].append({"group": g, "label": lab, **ev(base_bags, c, d)})
+        for g, name, d in turned_rigs:
+            R["variants"].append({"group": g, "label": name, **ev(vbags[("rig", name)], carve0, d)})
         base = next(v for v in R["variants"] if v["group"] == "rig" and v["label"] == "train")
         for v in R["variants"]:
-            v["pct_worse"] = pct_worse(v["full_body"], base["full_body"])
+            own = v["group"].startswith("rig, turns")  # against the training rig, same turns
+            b = next(u for u in R["variants"] if u["group"] == v["group"]
+                     and u["label"] == "train") if own else base
+            v["pct_worse"] = pct_worse(v["full_body"], b["full_body"])
     R["variant_trials"] = trials
     log(f"E: {len(R['variants'])} variants")
 
