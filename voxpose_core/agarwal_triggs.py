@@ -486,9 +486,7 @@ class AgarwalTriggs:
         """Read and validate a model file; any problem is a ModelError naming the file."""
         from types import SimpleNamespace
 
-        from .mvrvm import MVRVM
-        from .pipeline import _features_from_arrays
-        from .pose_pca import PosePCA
+        from .pipeline import _features_from_arrays, model_read_error, read_regression
 
         path = Path(path)
         if not path.is_file():
@@ -513,19 +511,13 @@ class AgarwalTriggs:
             est.features_ = _features_from_arrays(
                 SimpleNamespace(features="kmeans", n_components=est.n_clusters), a)
             est.features_.n_neighbors = est.n_neighbors
-            est.pose_pca_ = PosePCA.from_arrays(a)
-            est.regressor_ = MVRVM.from_arrays(a)
-            est.width_ = float(a["width"])
-            est.n_train_ = int(a["n_train"])
+            read_regression(est, a)
             est.mean_angles_ = np.asarray(a["mean_angles"], dtype=np.float64)
             est.camera_ = str(a["camera"])
             est.root_offset_ = np.asarray(a["root_offset"], dtype=np.float64)
             est.subject_height_ = float(a["subject_height"])
             est.train_seconds_ = float(a["train_seconds"])
-            est.validation_ = json.loads(str(a["validation_json"]))
         except Exception as exc:
-            from .pipeline import model_read_error
-
             raise model_read_error(path, exc) from None
         M = est.pose_pca_.n_components_
         R = est.regressor_

@@ -528,9 +528,6 @@ class PoseEstimator:
 
     @classmethod
     def _from_arrays(cls, path, a) -> "PoseEstimator":
-        from .mvrvm import MVRVM
-        from .pose_pca import PosePCA
-
         if str(a.get("format", "")) != MODEL_FORMAT:
             raise ModelError(f"{path}: not a {MODEL_FORMAT} file")
         if "version" not in a or int(a["version"]) != MODEL_VERSION:
@@ -540,12 +537,8 @@ class PoseEstimator:
             cfg = EstimatorConfig.from_dict(json.loads(str(a["config_json"])), source=str(path))
             est = cls(cfg)
             est.features_ = _features_from_arrays(cfg, a)
-            est.pose_pca_ = PosePCA.from_arrays(a)
-            est.regressor_ = MVRVM.from_arrays(a)
-            est.width_ = float(a["width"])
+            read_regression(est, a)
             est.height_ratio_ = float(a["height_ratio"])
-            est.n_train_ = int(a["n_train"])
-            est.validation_ = json.loads(str(a["validation_json"]))
         except Exception as exc:
             raise model_read_error(path, exc) from None
         M = est.pose_pca_.n_components_
@@ -573,6 +566,20 @@ def _self_test_grid():
     occ[8:12, 15:19, 0:26] = True    # legs
     occ[8:12, 21:25, 0:26] = True
     return VoxelGrid((0.0, -0.6, 0.0), 0.03, occ)
+
+
+def read_regression(est, a) -> None:
+    """The arrays every voxpose model file has after its features: the pose PCA, the MVRVM,
+    its kernel width, the training-frame count and the width search (``est``'s attributes).
+    Raises what reading them raises (:func:`model_read_error` turns it into one line)."""
+    from .mvrvm import MVRVM
+    from .pose_pca import PosePCA
+
+    est.pose_pca_ = PosePCA.from_arrays(a)
+    est.regressor_ = MVRVM.from_arrays(a)
+    est.width_ = float(a["width"])
+    est.n_train_ = int(a["n_train"])
+    est.validation_ = json.loads(str(a["validation_json"]))
 
 
 def model_read_error(path, exc: Exception) -> ModelError:
