@@ -409,6 +409,10 @@ class MVRVM:
         of Phi, so the likelihood, the weights and the noise levels use all N. The
         sequential algorithm's cost depends on the candidates only; the Gram matrix costs
         O(N max_candidates^2). None: every training input is a candidate (the RVM proper).
+        On the voxpose features (rtol 1e-5, one core): all 12,476 training frames with 3000
+        candidates fit in 34 s CPU, 2,201 relevance vectors, test error 11.14 degrees, against
+        3000 frames as candidates and rows: 22 s and 11.39 degrees (the exact run, rtol None
+        and the old periodic refresh: about 120 s and 11.34 degrees).
     align_tol : float, default 1e-3
         Never add a basis function whose cosine with an active one exceeds 1 - align_tol
         (near-duplicate training inputs make Sigma^-1 singular without adding information).
