@@ -4,5 +4,7 @@
 #   .venv/bin/voxpose train --bag build/dataset/train/*.mcap --config experiments/kmeans_model.yaml --out build/models/kmeans.npz
 features: kmeans
 width_factors: [0.5, 0.75]
-max_train_frames: 3000
 pose_variance: 0.98
+max_train_frames: 20000
+mvrvm_rtol: 1.0e-5
+mvrvm_max_candidates: 4500

@@ -248,3 +248,17 @@ def test_turns_refused_when_not_a_lattice_symmetry(tmp_path, capsys):
     with pytest.raises(Exception, match="turns"):
         EstimatorConfig(turns=3).check()
     assert PoseEstimator.load().set_turns(0).turns == 1  # the bundled model's
+
+
+def test_regressor_options_reach_the_mvrvm(bags):
+    """mvrvm_rtol and mvrvm_max_candidates (the bundled model's: every frame in the likelihood,
+    a subset of them as candidate centres) are what the fitted regressor used; they round-trip."""
+    cfg = EstimatorConfig(**dict(SMALL, mvrvm_rtol=1e-5, mvrvm_max_candidates=30))
+    est = train_from_bags([bags["a"], bags["b"]], cfg, log=lambda *a: None)
+    R = est.regressor_
+    assert R.rtol == 1e-5 and R.max_candidates == 30
+    assert len(R.candidates_) == 30 < est.n_train_ == 80  # all 80 frames fitted, 30 candidates
+    assert 0 < R.n_relevance_ <= 30
+    cfg2 = EstimatorConfig.from_dict(json.loads(json.dumps(
+        {k: v for k, v in vars(cfg).items()})))
+    assert cfg2.mvrvm_rtol == 1e-5 and cfg2.mvrvm_max_candidates == 30

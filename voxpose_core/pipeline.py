@@ -57,6 +57,8 @@ class EstimatorConfig:
     max_train_frames: int = 3000
     mvrvm_tol: float = 1e-2
     mvrvm_max_iter: int = 10000
+    mvrvm_rtol: float | None = None          # MVRVM rtol: stop when no step gains this share
+    mvrvm_max_candidates: int | None = None  # MVRVM max_candidates: basis centres considered
     seed: int = 0
     turns: int = 1                   # quarter-turn hypotheses at test time: 1, 2 or 4 (TURNS)
 
@@ -246,6 +248,13 @@ class PoseEstimator:
         return KMeansFeatures(n_clusters=c.n_components, max_samples=c.max_descriptors,
                               random_state=c.seed)
 
+    def _new_regressor(self, width):
+        from .mvrvm import MVRVM
+
+        c = self.config
+        return MVRVM(width=width, tol=c.mvrvm_tol, max_iter=c.mvrvm_max_iter, rtol=c.mvrvm_rtol,
+                     max_candidates=c.mvrvm_max_candidates)
+
     def feature_vectors(self, observations) -> np.ndarray:
         """(N, K) feature vectors of many frames (eq. 5)."""
         desc, idx = _stack(observations)
@@ -265,7 +274,7 @@ class PoseEstimator:
         groups : ndarray (N,), optional, trial of each frame: the width is validated on
             held-out trials, never on neighbouring frames of a training trial.
         """
-        from .mvrvm import MVRVM, median_distance
+        from .mvrvm import median_distance
         from .pose_pca import PosePCA
 
         c = self.config
@@ -295,7 +304,7 @@ class PoseEstimator:
             tr = ~val
             trs = _cap(np.flatnonzero(tr), c.max_train_frames, rng)
             for w in widths:
-                m = MVRVM(width=w, tol=c.mvrvm_tol, max_iter=c.mvrvm_max_iter).fit(X[trs], Y[trs])
+                m = self._new_regressor(w).fit(X[trs], Y[trs])
                 err = _angle_error(self, m.predict(X[val]), angles[val])
                 self.validation_.append({"width": float(w), "val_mean_rms_deg": err,
                                          "n_relevance": int(m.n_relevance_)})
@@ -306,7 +315,7 @@ class PoseEstimator:
         else:
             self.width_ = widths[0]
         keep = _cap(np.arange(N), c.max_train_frames, rng)
-        self.regressor_ = MVRVM(width=self.width_, tol=c.mvrvm_tol, max_iter=c.mvrvm_max_iter).fit(X[keep], Y[keep])
+        self.regressor_ = self._new_regressor(self.width_).fit(X[keep], Y[keep])
         self.n_train_ = len(keep)
         heights = np.array([o.height for o in observations])
         self.height_ratio_ = (float(np.median(np.asarray(true_heights) / heights))
