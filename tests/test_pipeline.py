@@ -262,3 +262,18 @@ def test_regressor_options_reach_the_mvrvm(bags):
     cfg2 = EstimatorConfig.from_dict(json.loads(json.dumps(
         {k: v for k, v in vars(cfg).items()})))
     assert cfg2.mvrvm_rtol == 1e-5 and cfg2.mvrvm_max_candidates == 30
+
+
+def test_bundled_kmeans_model_loads_and_estimates(bags):
+    """The second bundled model (k-means features, docs/RESULTS.md) is a valid model file."""
+    from voxpose_core.carve import carve_bag
+    from voxpose_core.kmeans_features import KMeansFeatures
+    from voxpose_core.pipeline import DEFAULT_MODEL
+
+    est = PoseEstimator.load(DEFAULT_MODEL.parent / "kmeans.npz")
+    assert isinstance(est.features_, KMeansFeatures) and est.config.features == "kmeans"
+    g = carve_bag(str(bags["t"]))["grids"][0]
+    angles, joints = est.predict(g)
+    assert angles.shape == (42,) and joints.shape == (14, 3) and np.isfinite(joints).all()
+    truth = next(iter(BagReader(str(bags["t"])).frames())).gt_joints
+    assert np.mean(np.linalg.norm(joints - truth, axis=-1)) < 0.15  # metres, one frame
