@@ -106,7 +106,7 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds left out of the "
                     "steady-state latency")
     ap.add_argument("--bag", default=str(DEMO))
-    ap.add_argument("--threads", type=int, default=2, help="the estimator's threads (2, "
+    ap.add_argument("--threads", type=int, default=1, help="the estimator's threads (1, "
                     "its default)")
     ap.add_argument("--carve-whole", action="store_true", help="the carver's "
                     "carve_on_arrival off: each frame carved once complete")

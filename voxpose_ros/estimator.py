@@ -38,9 +38,12 @@ set before NumPy loads, so it is done on import): on two busy cores a frame took
 thread and 53 ms with OpenBLAS's default thread pool.
 
 Latency: the JointState is published as soon as the angles are known; the joints (FK) and the
-PoseArray follow. With ``threads: 2`` (default) the 3DSC of a frame's basis voxels is computed in
-two blocks on two threads (SciPy's sparse kernel releases the GIL), which on two cores uses the
-one the carver leaves idle while a frame is estimated; results are the same bit for bit.
+PoseArray follow. With ``threads: 2`` the 3DSC of a frame's basis voxels is computed in two
+blocks on two threads (SciPy's sparse kernel releases the GIL), on the core the carver leaves
+idle while a frame is estimated; results are the same bit for bit. The default is 1: on this
+project's 2-vCPU machine two threads were 9.1 -> 7.7 ms a frame alone, but not faster in the live
+pipeline (median 26/29 ms against 24/28 ms, p99 worse; ``bench/bench_pipeline_live.py
+--threads N``); on a machine with cores to spare, set 2.
 ``latency_ms`` is capture stamp -> JointState published, ``arrival_ms`` capture stamp -> grid
 received.
 
@@ -82,7 +85,7 @@ DEFAULTS = {
     "reliability": "reliable",
     "status_period": 1.0,
     "summary_period": 10.0,
-    "threads": 2,
+    "threads": 1,
     "turns": 0,
 }
 DESCRIPTIONS = {
