@@ -94,3 +94,28 @@ def test_pct_worse_and_strides():
     assert stride_indices(10, 4, 1).tolist() == [1, 5, 9]
     with pytest.raises(ValueError):
         stride_indices(10, 0)
+
+
+def test_obs_cache_keeps_the_turned_descriptors(tmp_path):
+    """experiments.run's observation cache with ``turns`` in the descriptor settings stores the
+    quarter-turn hypotheses' descriptors, and predictions from the cache equal predictions from
+    the grids (the harness's ``turns`` variants rest on this)."""
+    from pathlib import Path
+
+    from experiments.run import DESC_FIELDS, grids_job, load_grids, load_obs, obs_job
+    from voxpose_core.pipeline import EstimatorConfig, PoseEstimator
+
+    bag = str(Path(__file__).resolve().parents[1] / "bags" / "demo_09_12.mcap")
+    cfg = EstimatorConfig()
+    desc = dict({k: getattr(cfg, k) for k in DESC_FIELDS}, turns=2)
+    carve = {"divisions": 60.0, "min_views": None, "blank": None}
+    path = obs_job((bag, carve, 50, desc, str(tmp_path)))
+    d = load_obs(path)
+    assert len(d["obs"]) == 6 and all(len(o.turned) == 1 for o in d["obs"])
+    est = PoseEstimator.load().set_turns(2)
+    a_cache, _ = est.predict_observations(d["obs"])
+    grids, _ = load_grids(grids_job((bag, carve, 50, str(tmp_path))))
+    for g, a in zip(grids, a_cache):  # the cache holds float32 descriptors: near, not equal
+        np.testing.assert_allclose(est.predict_angles(g)[0], a, atol=2e-3)
+    plain = load_obs(obs_job((bag, carve, 50, {k: desc[k] for k in DESC_FIELDS}, str(tmp_path))))
+    assert all(o.turned == () for o in plain["obs"])
