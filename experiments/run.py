@@ -808,7 +808,8 @@ def speed_stage(default, base_obs_path, red_info, train_obs, scale, root):
         t0 = time.perf_counter()
         x = default.features_.transform_set(o.descriptors)[None]
         t1 = time.perf_counter()
-        default._decode(default.regressor_.predict(x), [o])
+        angles, root, h = default._pose_of(x[None], [o])
+        default.joint_positions(angles, root, h)
         t2 = time.perf_counter()
         feat.append(1e3 * (t1 - t0))
         reg.append(1e3 * (t2 - t1))

@@ -369,21 +369,27 @@ class PoseEstimator:
     def _angles_of(self, observations):
         """Angles (N, 42), roots (N, 3) and skeleton heights (N,) of observations, combining
         the quarter-turn hypotheses that every observation carries (``turned``)."""
-        ks = TURNS[1 + len(observations[0].turned)] if observations else (0,)
-        if any(len(o.turned) != len(ks) - 1 for o in observations):
+        n_turned = len(observations[0].turned) if observations else 0
+        if any(len(o.turned) != n_turned for o in observations):
             raise ValueError("observations described with different turns")
         X = [self.feature_vectors(observations)]
-        for j in range(1, len(ks)):
-            desc, idx = _stack([FrameObservation(o.turned[j - 1], o.centroid, o.height)
+        for j in range(n_turned):
+            desc, idx = _stack([FrameObservation(o.turned[j], o.centroid, o.height)
                                 for o in observations])
             X.append(self.features_.transform_sets(desc, idx, n_frames=len(observations)))
-        Y = self.regressor_.predict(np.concatenate(X)).reshape(len(ks), len(observations), -1)
+        return self._pose_of(np.stack(X), observations)
+
+    def _pose_of(self, X, observations):
+        """Feature vectors ``X`` (H, N, K) of the ``TURNS[H]`` hypotheses of N observations ->
+        angles (N, 42), roots (N, 3), skeleton heights (N,): regressed, decoded, each hypothesis
+        turned back by -k quarter turns (heading, root offset), averaged (circular mean)."""
+        H, N = X.shape[:2]
+        Y = self.regressor_.predict(X.reshape(H * N, -1)).reshape(H, N, -1)
         M = self.pose_pca_.n_components_
-        angles = self.pose_pca_.inverse_transform(Y[:, :, :M].reshape(-1, M)).reshape(
-            len(ks), len(observations), -1)
+        angles = self.pose_pca_.inverse_transform(Y[:, :, :M].reshape(-1, M)).reshape(H, N, -1)
         offsets = Y[:, :, M:M + 3].copy()
-        if len(ks) > 1:
-            for j, k in enumerate(ks):  # turn each hypothesis back by -k quarter turns
+        if H > 1:
+            for j, k in enumerate(TURNS[H]):
                 angles[j, :, names.HEADING_INDEX] -= k * np.pi / 2
                 c, s_ = np.round(np.cos(k * np.pi / 2)), np.round(np.sin(k * np.pi / 2))
                 x, y = offsets[j, :, 0].copy(), offsets[j, :, 1].copy()
@@ -395,15 +401,6 @@ class PoseEstimator:
         cent = np.stack([o.centroid for o in observations])
         root = cent + offsets.mean(axis=0) * h[:, None]
         return angles, root, h * self.height_ratio_
-
-    def _decode(self, Y, observations):
-        M = self.pose_pca_.n_components_
-        angles = self.pose_pca_.inverse_transform(Y[:, :M])
-        cent = np.stack([o.centroid for o in observations])
-        h = np.array([o.height for o in observations])
-        root = cent + Y[:, M:M + 3] * h[:, None]
-        joints = self.joint_positions(angles, root, h * self.height_ratio_)
-        return angles, joints
 
     def predict(self, grid, method: str = "fast"):
         """One grid -> angles (42,), joints (14, 3).
@@ -420,12 +417,8 @@ class PoseEstimator:
 
             ref = {"method": "reference"} if isinstance(self.features_, MPPCA) else {}
             X = self.features_.transform_sets(desc, idx, n_frames=1, **ref)
-            Y = self.regressor_.predict(X)
-            M = self.pose_pca_.n_components_
-            angles = self.pose_pca_.inverse_transform(Y[:, :M])
-            h = np.array([obs[0].height])
-            root = obs[0].centroid + Y[:, M:M + 3] * h[:, None]
-            joints = self.joint_positions(angles, root, h * self.height_ratio_, method="reference")
+            angles, root, scale = self._pose_of(X[None], obs)
+            joints = self.joint_positions(angles, root, scale, method="reference")
             return angles[0], joints[0]
         angles, root, scale = self.predict_angles(grid)
         return angles, self.joint_positions(angles, root, scale)[0]
@@ -436,15 +429,10 @@ class PoseEstimator:
         joints. ``joint_positions(angles, root, height)[0]`` are :meth:`predict`'s joints."""
         self._check_fitted()
         obs = self.describer(grid, turns=self.turns)
-        if obs.turned:
-            angles, root, scale = self._angles_of([obs])
-            return angles[0], root[0], scale[0]
-        x = self.features_.transform_set(obs.descriptors)[None]  # eq. 5, one frame
-        Y = self.regressor_.predict(x)
-        M = self.pose_pca_.n_components_
-        angles = self.pose_pca_.inverse_transform(Y[:, :M])[0]
-        root = obs.centroid + Y[0, M:M + 3] * obs.height
-        return angles, root, obs.height * self.height_ratio_
+        X = np.stack([self.features_.transform_set(d)  # eq. 5, one frame per hypothesis
+                      for d in (obs.descriptors,) + obs.turned])
+        angles, root, scale = self._pose_of(X[:, None], [obs])
+        return angles[0], root[0], scale[0]
 
     def joint_positions(self, angles, root, heights, method: str = "fast"):
         """FK of the template skeleton scaled to each frame's height: (N, 14, 3).
