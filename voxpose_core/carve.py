@@ -196,9 +196,7 @@ def carve_flat(flat_sils: Sequence[np.ndarray], flat_luts: Sequence[np.ndarray],
     first = order[0]
     test.add(first, flat_sils[first], flat_luts[first], first_pixels, first_ids)
     for c in order[1:]:
-        if test.pos.size == 0:
-            break
-        test.add(c, flat_sils[c], flat_luts[c])
+        test.add(c, flat_sils[c], flat_luts[c])  # nothing to test once no voxel is left
     return test.pos, test.rejected, test.tested
 
 

@@ -129,11 +129,12 @@ def turn_grid(grid, k: int):
 class Describer:
     """Occupancy grid -> 3D shape contexts at the basis voxels (section 4)."""
 
-    def __init__(self, config: EstimatorConfig, pool=None):
+    def __init__(self, config: EstimatorConfig, pool=None, threads: int = 1):
         from .shape_context import ShapeContext3D
 
         self.config = config
-        self.pool = pool  # describe the basis voxels in blocks on it (ShapeContext3D.describe)
+        # describe the basis voxels in ``threads`` blocks, all but one on ``pool``
+        self.pool, self.threads = pool, int(threads)
         self.sc = ShapeContext3D(r_max_factor=config.r_max_factor,
                                  r_min_factor=config.r_min_factor, n_r=config.n_r,
                                  n_e=config.n_e, n_a=config.n_a, soft=config.soft)
@@ -173,7 +174,8 @@ class Describer:
         if method == "reference":
             desc = self.sc.describe(surf, basis, grid.voxel_size, h, method="sparse")
             return FrameObservation(desc, grid.occupied_points().mean(axis=0), h)
-        desc = self.sc.describe(surf, basis, grid.voxel_size, h, pool=self.pool)
+        desc = self.sc.describe(surf, basis, grid.voxel_size, h, pool=self.pool,
+                                blocks=self.threads)
         # mean index of the occupied voxels from their counts per slab of the box (exact
         # integers), instead of the mean of all their world centres: the same to round-off
         inside = occ[box]
@@ -211,27 +213,25 @@ class PoseEstimator:
     @property
     def describer(self) -> Describer:
         if self._describer is None:
-            self._describer = Describer(self.config, pool=getattr(self, "_pool", None))
+            self._describer = Describer(self.config)
         return self._describer
 
     def set_threads(self, n: int) -> "PoseEstimator":
         """Describe each frame's basis voxels in ``n`` blocks on ``n`` threads (the caller's
         and ``n - 1`` pool threads; 1: no pool). Single-frame :meth:`predict` only; the
         results do not change. For a live node on two cores, where the carver is idle while a
-        frame is estimated."""
+        frame is estimated (on 2 vCPUs measured not faster live: the node's default is 1)."""
+        from concurrent.futures import ThreadPoolExecutor
+
         n = int(n)
         if n < 1:
             raise ValueError(f"threads must be >= 1, got {n}")
-        old = getattr(self, "_pool", None)
-        if old is not None:
-            old.shutdown(wait=True)
-        if n == 1:
-            self._pool = None
-        else:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._pool = ThreadPoolExecutor(max_workers=n - 1, thread_name_prefix="describe")
-        self.describer.pool = self._pool
+        d = self.describer
+        if d.pool is not None:
+            d.pool.shutdown(wait=True)
+        d.pool = None if n == 1 else ThreadPoolExecutor(max_workers=n - 1,
+                                                        thread_name_prefix="describe")
+        d.threads = n
         return self
 
     def _new_features(self):

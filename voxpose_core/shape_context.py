@@ -407,7 +407,7 @@ class ShapeContext3D:
                             int(self.n_a), float(self.soft_width) if self.soft else 0.0)
 
     def describe(self, surface_idx: np.ndarray, basis_idx: np.ndarray, voxel_size: float,
-                 height: float, method: str = "fast", pool=None) -> np.ndarray:
+                 height: float, method: str = "fast", pool=None, blocks: int = 2) -> np.ndarray:
         """3DSC descriptors at the basis voxels.
 
         Parameters
@@ -424,8 +424,8 @@ class ShapeContext3D:
             ``"sparse"`` is the reference ``(incidences @ lookup).toarray()``; ``"fast"`` runs
             the same kernel without its sizing pass (module docstring, Speed): equal bit for bit.
         pool : concurrent.futures.Executor, optional
-            With ``"fast"``: the basis voxels are split into ``pool._max_workers + 1`` blocks,
-            all but the first described on the pool while the calling thread does the first
+            With ``"fast"``: the basis voxels are split into ``blocks`` blocks, all but the
+            first described on the pool while the calling thread does the first
             (SciPy's kernel releases the GIL: ~3.7 -> 2.5 ms a frame on two cores). Rows are
             independent, so the result is the same bit for bit.
 
@@ -439,9 +439,8 @@ class ShapeContext3D:
             raise ValueError(f"method must be 'fast' or 'sparse', got {method!r}")
         table = self.table(voxel_size, height)
         if method == "fast" and _csr_matmat is not None:
-            n_blocks = 1 if pool is None else int(getattr(pool, "_max_workers", 1)) + 1
-            if n_blocks > 1 and len(basis_idx) >= 2 * n_blocks:
-                parts = np.array_split(np.asarray(basis_idx), n_blocks)
+            if pool is not None and blocks > 1 and len(basis_idx) >= 2 * blocks:
+                parts = np.array_split(np.asarray(basis_idx), blocks)
                 futures = [pool.submit(_describe_fast, surface_idx, b, table)
                            for b in parts[1:]]
                 first = _describe_fast(surface_idx, parts[0], table)

@@ -255,7 +255,7 @@ class Carver(Node):
             self._parts[key] = None
         took = time.perf_counter() - t0
         self._busy_ns += int(took * 1e9)
-        entry[1] += took * 1e3
+        entry[1] += took * 1e3  # the frame's carve time so far (the whole carve in carve_ms)
 
     def _log_bad(self, cam: str, text: str) -> None:
         """Count a bad image; log it unless the same text was logged for it < 1 s ago."""
