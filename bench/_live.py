@@ -58,14 +58,20 @@ def write_rig(bag, tmp: Path) -> Path:
     return path
 
 
-def start_node(module: str, params: dict, env: dict, tmp: Path, name: str):
-    """``python -m module --ros-args -p k:=v ...``, output to ``tmp/<name>.log``."""
+def _pinned(cpus):
+    """A ``preexec_fn`` setting the child's CPU affinity (as ``voxpose launch``'s ``cpus``)."""
+    return (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
+
+
+def start_node(module: str, params: dict, env: dict, tmp: Path, name: str, cpus=None):
+    """``python -m module --ros-args -p k:=v ...``, output to ``tmp/<name>.log``, on ``cpus``
+    (default: any)."""
     args = ["--ros-args"]
     for k, v in params.items():
         args += ["-p", f"{k}:={v}"]
     log = open(tmp / f"{name}.log", "wb")
     return subprocess.Popen([sys.executable, "-m", module, *args], env=env, stdout=log,
-                            stderr=subprocess.STDOUT, cwd=tmp)
+                            stderr=subprocess.STDOUT, cwd=tmp, preexec_fn=_pinned(cpus))
 
 
 def stop(proc, timeout: float = 15.0):
@@ -96,13 +102,23 @@ def node_in_thread(name: str):
     return spun.node, spun.close
 
 
-def start_publisher(args, env: dict, tmp: Path):
+def pinning(pin: bool) -> dict:
+    """``--pin``: the estimator alone on the last CPU, the carver and the cameras on the
+    others (``voxpose launch``'s ``cpus``); ``{}`` when not asked or on one CPU."""
+    usable = sorted(os.sched_getaffinity(0))
+    if not pin or len(usable) < 2:
+        return {}
+    return {"estimator": [usable[-1]], "carver": usable[:-1], "publisher": usable[:-1]}
+
+
+def start_publisher(args, env: dict, tmp: Path, cpus=None):
     """The synthetic cameras (``bench_carver_node.py --publish``) with the run's ``seconds``,
     ``rate``, ``frames`` and ``bag``; their JSON lines on stdout."""
     return subprocess.Popen([sys.executable, str(PUBLISHER), "--publish", "--seconds",
                              str(args.seconds), "--rate", str(args.rate), "--frames",
                              str(args.frames), "--bag", str(args.bag)],
-                            env=env, stdout=subprocess.PIPE, text=True, cwd=tmp)
+                            env=env, stdout=subprocess.PIPE, text=True, cwd=tmp,
+                            preexec_fn=_pinned(cpus))
 
 
 def wait_ready(pub) -> bool:
@@ -140,9 +156,11 @@ def receive_outputs(node, joint_states: list, voxels: list, on_status):
 
 def start_pipeline(node, status: dict, rig_file, env: dict, tmp: Path, queue_depth: int,
                    label: str, extra: dict | None = None, timeout: float = 60.0,
-                   carver: dict | None = None, estimator: dict | None = None):
+                   carver: dict | None = None, estimator: dict | None = None,
+                   cpus: dict | None = None):
     """Start the carver (rig from ``rig_file``) and the estimator (``queue_depth``) with
-    ``extra`` parameters for both (``carver``, ``estimator``: for one only), and wait until ``node`` sees them matched and their status
+    ``extra`` parameters for both (``carver``, ``estimator``: for one only; ``cpus``: node -> CPUs, as
+    :func:`pinning`), and wait until ``node`` sees them matched and their status
     (``status``, filled by the caller's status callback) says ready. Returns the processes, or
     None (after stopping them, with a line naming ``label`` and the logs) when they do not come
     up within ``timeout`` seconds."""
@@ -152,10 +170,10 @@ def start_pipeline(node, status: dict, rig_file, env: dict, tmp: Path, queue_dep
     procs = {
         "carver": start_node("voxpose_ros.carver",
                              {"rig_file": rig_file, **extra, **(carver or {})},
-                             env, tmp, "carver"),
+                             env, tmp, "carver", (cpus or {}).get("carver")),
         "estimator": start_node("voxpose_ros.estimator",
                                 {"queue_depth": queue_depth, **extra, **(estimator or {})},
-                                env, tmp, "estimator"),
+                                env, tmp, "estimator", (cpus or {}).get("estimator")),
     }
     end = time.monotonic() + timeout
     while not (node.count_publishers("/joint_states") and node.count_subscribers("/voxels") >= 2

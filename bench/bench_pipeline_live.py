@@ -12,6 +12,7 @@ frames and after the warm-up), the estimator's own capture-to-publish latency an
 time, and the CPU of every process (user+sys from /proc/<pid>/stat over the run's wall time).
 
     python bench/bench_pipeline_live.py [SECONDS] [--rate 30] [--frames 30] [--queue-depth 1]
+        [--threads 2] [--carve-whole] [--pin]
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _live import (DEMO, cpu_seconds, live_env, node_in_thread,  # noqa: E402
-                   receive_outputs, start_pipeline, start_publisher, stop, wait_ready,
-                   write_rig)
+                   pinning, receive_outputs, start_pipeline, start_publisher, stop,
+                   wait_ready, write_rig)
 
 
 def bench(args) -> int:
@@ -44,11 +45,11 @@ def bench(args) -> int:
     receive_outputs(node, joint_states, voxels, on_status)
     procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_pipeline_live",
                            carver={"carve_on_arrival": not args.carve_whole},
-                           estimator={"threads": args.threads})
+                           estimator={"threads": args.threads}, cpus=pinning(args.pin))
     if procs is None:
         close()
         return 1
-    pub = procs["publisher"] = start_publisher(args, env, tmp)
+    pub = procs["publisher"] = start_publisher(args, env, tmp, pinning(args.pin).get("publisher"))
     try:
         if not wait_ready(pub):
             return 1
@@ -69,9 +70,12 @@ def bench(args) -> int:
     lat = np.array([(r - s) / 1e6 for s, r in joint_states])
     t_first = joint_states[0][0] if joint_states else 0
     steady = np.array([(r - s) / 1e6 for s, r in joint_states if s - t_first > args.warmup * 1e9])
+    pins = pinning(args.pin)
     print(f"bench_pipeline_live: {result['cameras']} cameras x 640x480 mono8 at {args.rate:g} Hz "
           f"for {args.seconds:g} s through carver and estimator (queue_depth "
-          f"{args.queue_depth}); publisher overrun {result['overrun_s']} s, publishing a frame "
+          f"{args.queue_depth}; " + (f"pinned: estimator on CPU {pins['estimator']}, carver and cameras "
+          f"on {pins['carver']}" if pins else "not pinned") + f"; executors: carver and estimator "
+          f"{os.environ.get('VOXPOSE_EXECUTOR') or 'events'}); publisher overrun {result['overrun_s']} s, publishing a frame "
           f"(stamp -> last camera's publish returned) {result.get('publish_ms')} ms median")
     print(f"  frames sent {sent}, carved {carved} (/voxels), estimated {out} (/joint_states): "
           f"lost {sent - out} ({100 * (sent - out) / max(sent, 1):.1f} %): carver dropped "
@@ -110,6 +114,8 @@ def main(argv=None) -> int:
                     "its default)")
     ap.add_argument("--carve-whole", action="store_true", help="the carver's "
                     "carve_on_arrival off: each frame carved once complete")
+    ap.add_argument("--pin", action="store_true", help="the estimator alone on the last CPU, "
+                    "the carver and the cameras on the others (voxpose launch's cpus)")
     return bench(ap.parse_args(argv))
 
 

@@ -94,7 +94,8 @@ def read_until(proc, needles, timeout=20.0):
 
 
 def pids(lines):
-    return [int(x.split("(pid ")[1].rstrip(")\n")) for x in lines if "started (pid" in x]
+    return [int(x.split("(pid ")[1].split(")")[0].split(",")[0]) for x in lines
+            if "started (pid" in x]
 
 
 def alive(pid):
@@ -165,8 +166,39 @@ def test_bad_launch_files_are_refused_naming_node_and_field(tmp_path):
     bad({"nodes": [{"name": "a", "module": "m", "restart": "always"}]}, "node a: 'restart'")
     bad({"nodes": [{"name": "a", "module": "m", "paramters": {}}]}, "unknown field.*paramters")
     bad({"nodes": [{"name": "a", "module": "m"}, {"name": "a", "module": "m"}]}, "duplicate")
+    bad({"nodes": [{"name": "a", "module": "m", "cpus": "1"}]}, "node a: 'cpus' must be a")
+    bad({"nodes": [{"name": "a", "module": "m", "cpus": []}]}, "node a: 'cpus' must be a")
+    bad({"nodes": [{"name": "a", "module": "m", "cpus": [4096]}]}, r"node a: 'cpus' \[4096\] not usable")
     with pytest.raises(LaunchError, match="cannot read"):
         load_config(tmp_path / "missing.yaml")
+
+
+def test_cpus_pin_the_node_process_and_its_threads(toys):
+    """A node with ``cpus`` runs on those CPUs only, every thread of it (DDS's too); one
+    without inherits the supervisor's affinity."""
+    usable = sorted(os.sched_getaffinity(0))
+    one = usable[-1]
+    nodes = [{"name": "pinned", "module": "toy_node", "cpus": [one],
+              "parameters": {"greeting": "hi", "marker_dir": str(toys)}},
+             {"name": "free", "module": "toy_node",
+              "parameters": {"greeting": "hi", "marker_dir": str(toys)}}]
+    proc = launch(toys, {"stop_timeout": 10.0, "nodes": nodes})
+    try:
+        lines = read_until(proc, ["[pinned] pinned says hi", "[free] free says hi"])
+        started = {x.split("[launch] ")[-1].split(":")[0]: x for x in lines if "started (pid" in x}
+        assert f"CPUs {one})" in started["pinned"] and "CPUs" not in started["free"]
+        pinned, free = (int(started[n].split("(pid ")[1].split(")")[0].split(",")[0])
+                        for n in ("pinned", "free"))
+        tasks = list((Path("/proc") / str(pinned) / "task").iterdir())
+        assert len(tasks) > 1  # rclpy's and DDS's threads
+        assert all(os.sched_getaffinity(int(t.name)) == {one} for t in tasks)
+        assert os.sched_getaffinity(free) == set(usable)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
 
 
 def test_default_launch_file_loads():

@@ -397,7 +397,7 @@ def camera_of_topic(topic: str):
 
 
 def main(args=None) -> int:
-    return runtime.run_node(Carver, args)
+    return runtime.run_node(Carver, args, executor="events")
 
 
 if __name__ == "__main__":

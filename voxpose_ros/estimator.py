@@ -280,7 +280,7 @@ def warmup_grid(divisions: float = 60.0, height: float = 1.75) -> VoxelGrid:
 
 
 def main(args=None) -> int:
-    return runtime.run_node(Estimator, args)
+    return runtime.run_node(Estimator, args, executor="events")
 
 
 if __name__ == "__main__":

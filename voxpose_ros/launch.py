@@ -12,6 +12,7 @@ the nodes (default ``config/launch_default.yaml``)::
         args: []                # extra command-line arguments
         parameters: {bag: in.mcap, rate: 1.0}   # a temporary ROS parameter file
         env: {}
+        cpus: [1]               # optional: pin the node's process to these CPUs (affinity)
         restart: never          # never | on-failure
         max_restarts: 3
         shutdown_on_exit: false # when this node ends (any code), stop the suite
@@ -44,7 +45,7 @@ from voxpose_core.errors import VoxposeError
 from . import runtime
 
 RESTART_POLICIES = ("never", "on-failure")
-_NODE_KEYS = {"name", "module", "function", "executable", "args", "parameters", "env",
+_NODE_KEYS = {"name", "module", "function", "executable", "args", "parameters", "env", "cpus",
               "restart", "max_restarts", "restart_delay", "shutdown_on_exit"}
 _TOP_KEYS = {"nodes", "stop_timeout", "env"}
 
@@ -77,6 +78,7 @@ class NodeSpec:
     max_restarts: int = 3
     restart_delay: float = 1.0
     shutdown_on_exit: bool = False
+    cpus: Optional[List[int]] = None  # CPU affinity of the process; None: inherited
 
 
 @dataclass
@@ -155,7 +157,8 @@ def load_config(path) -> LaunchConfig:
         nodes.append(NodeSpec(name, command, params, {**common_env, **_env(n.get("env") or {},
                                                                             f"{where}: 'env'")},
                               restart, max_restarts, restart_delay,
-                              bool(n.get("shutdown_on_exit", False))))
+                              bool(n.get("shutdown_on_exit", False)),
+                              _cpus(n["cpus"], where) if "cpus" in n else None))
     return LaunchConfig(nodes, stop_timeout)
 
 
@@ -163,6 +166,20 @@ def _env(d, where) -> Dict[str, str]:
     if not isinstance(d, dict):
         raise LaunchError(f"{where} must be a mapping of variable -> value")
     return {str(k): "" if v is None else str(v) for k, v in d.items()}
+
+
+def _cpus(value, where) -> List[int]:
+    """A node's ``cpus``: a non-empty list of CPU numbers this process may run on."""
+    if (not isinstance(value, list) or not value
+            or not all(isinstance(c, int) and not isinstance(c, bool) for c in value)):
+        raise LaunchError(f"{where}: 'cpus' must be a non-empty list of CPU numbers, "
+                          f"got {value!r}")
+    usable = sorted(os.sched_getaffinity(0))
+    missing = sorted(set(value) - set(usable))
+    if missing:
+        raise LaunchError(f"{where}: 'cpus' {missing} not usable here (this process may run on "
+                          f"CPUs {', '.join(map(str, usable))})")
+    return sorted(set(value))
 
 
 def default_config() -> Path:
@@ -173,6 +190,18 @@ def default_config() -> Path:
 
 
 # ---------------------------------------------------------------------- supervision
+def _child_setup(cpus: Optional[List[int]]):
+    """What a child does before exec: its CPU affinity (inherited by every thread it starts,
+    DDS's included), then :func:`_set_parent_death_signal`."""
+
+    def setup():
+        if cpus:
+            os.sched_setaffinity(0, cpus)
+        _set_parent_death_signal()
+
+    return setup
+
+
 def _set_parent_death_signal():  # in the child, before exec
     try:
         import ctypes
@@ -207,9 +236,10 @@ class _Child:
         child_env = {**env, **self.spec.env, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(self.command(), env=child_env, stdin=subprocess.DEVNULL,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     preexec_fn=_set_parent_death_signal)
+                                     preexec_fn=_child_setup(self.spec.cpus))
         threading.Thread(target=self._pump, args=(self.proc,), daemon=True).start()
-        self._say(f"started (pid {self.proc.pid})")
+        pinned = f", CPUs {','.join(map(str, self.spec.cpus))}" if self.spec.cpus else ""
+        self._say(f"started (pid {self.proc.pid}{pinned})")
 
     def _pump(self, proc) -> None:
         for line in iter(proc.stdout.readline, b""):

@@ -14,7 +14,8 @@
 - :func:`run_node` puts it together: init with our own SIGINT/SIGTERM handling (rclpy's can
   crash a shutdown on SIGTERM), build the node, spin a single-threaded executor (or the
   ``EventsExecutor`` with ``VOXPOSE_EXECUTOR=events``; ``MultiThreadedExecutor`` is slow and
-  lossy on two cores), drain, close the node, shut down.
+  lossy on two cores; the carver and the estimator prefer the ``EventsExecutor``: a third less
+  CPU per message), drain, close the node, shut down.
 
 A node asks to end with :func:`request_exit`; :func:`run_node` then returns its exit code. A
 node may define ``close()``, called once before it is destroyed (the recorder finishes its bag
@@ -341,18 +342,20 @@ def request_exit(node, code: int = 0) -> None:
     node._voxpose_exit = int(code)
 
 
-def executor_kind(kind: Optional[str] = None) -> str:
-    """The executor :func:`run_node` uses: ``kind``, else ``$VOXPOSE_EXECUTOR``, else single.
+def executor_kind(preferred: Optional[str] = None) -> str:
+    """The executor :func:`run_node` uses: ``$VOXPOSE_EXECUTOR`` (the user's choice), else the
+    node's ``preferred`` one, else single.
 
     Nodes may need to know: rclpy 9.1's EventsExecutor fails ("null argument to internal
     routine") on subscription callbacks that take a MessageInfo.
     """
-    return (kind or os.environ.get(EXECUTOR_ENV) or "single").lower()
+    return (os.environ.get(EXECUTOR_ENV) or preferred or "single").lower()
 
 
 def make_executor(kind: Optional[str] = None, context=None):
-    """``single`` (default) or ``events`` (rclpy.experimental.EventsExecutor)."""
-    kind = executor_kind(kind)
+    """``single`` (default) or ``events`` (rclpy.experimental.EventsExecutor); ``None``: as
+    :func:`executor_kind`."""
+    kind = (kind or executor_kind()).lower()
     if kind == "events":
         from rclpy.experimental import EventsExecutor
 
@@ -414,7 +417,7 @@ def run_node(node_factory: Callable, args: Optional[List[str]] = None, name: Opt
         The node's default name, for matching parameter file sections (default:
         ``node_factory.NODE_NAME``); ``-r __node:=other`` renames.
     executor : {"single", "events"}, optional
-        Default: ``$VOXPOSE_EXECUTOR`` or ``single``.
+        The node's preferred executor; ``$VOXPOSE_EXECUTOR`` overrides it. Default ``single``.
 
     Returns
     -------
