@@ -71,7 +71,8 @@ def _old_stages(est, grid, pt, mods):
     t.append(pt())
     idx = np.zeros(len(desc), dtype=int)
     kw = {"method": "reference"} if pipeline is None else {}
-    x = est.features_.transform_sets(desc, idx, n_frames=1, **kw)
+    x = (est._features(desc, idx, 1, **kw) if hasattr(est, "_features")  # moments too
+         else est.features_.transform_sets(desc, idx, n_frames=1, **kw))
     t.append(pt())
     Y = est.regressor_.predict(x)
     t.append(pt())
@@ -103,7 +104,7 @@ def _new_stages(est, grid, pt):
             for b, ax in zip(box, ((1, 2), (0, 2), (0, 1)))]
     centroid = grid.index_to_world(np.array(sums, dtype=np.float64) / np.count_nonzero(inside))
     t.append(pt())
-    x = est.features_.transform_set(desc)[None]
+    x = est._frame_features(desc)[None]
     t.append(pt())
     Y = est.regressor_.predict(x)
     t.append(pt())

@@ -291,3 +291,36 @@ def test_fast_feature_path_equals_the_reference(dtype):
     assert np.abs(m.transform_set(far) - m.transform_set(far, method="reference")).max() < 1e-12
     with pytest.raises(ValueError, match="method"):
         m.transform_set(X[:3], method="slow")
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_latent_moments_are_the_posterior_latent_means(dtype):
+    """moments=True appends, per component k, the mean over a frame's descriptors of
+    p(k | t) L_k^T E[z | t, k], with E[z | t, k] = M_k^-1 W_k^T (t - mu_k) (Tipping and Bishop)
+    and L_k L_k^T = M_k: computed here from W, mu and sigma^2 directly; the fast path, the
+    reference path and the batched path agree, and the first K entries are eq. 5."""
+    X, _, _ = _mixture(seed=13, n=2400, sep=5.0)
+    m = MPPCA(n_components=3, n_latent=2, random_state=0, dtype=dtype).fit(X)
+    K, q = 3, 2
+    W, mu, s2 = m.loadings_, m.means_, m.noise_variance_
+    x = X[:300]
+    R = m.predict_proba(x)
+    want = np.zeros((K, q))
+    for k in range(K):
+        M = W[k].T @ W[k] + s2[k] * np.eye(q)
+        L = np.linalg.cholesky(M)
+        Ez = np.linalg.solve(M, W[k].T @ (x - mu[k]).T).T  # (n, q)
+        want[k] = (R[:, k, None] * (Ez @ L)).mean(0)        # L^T E[z], row-wise
+    tol = 1e-5 if dtype == np.float32 else 1e-10
+    got = m.transform_set(x, moments=True)
+    assert got.shape == (K * (1 + q),) == (m.n_features(moments=True),)
+    assert np.abs(got[:K] - m.transform_set(x)).max() < 1e-12
+    assert np.abs(got[K:] - want.ravel()).max() < tol * max(1.0, np.abs(want).max())
+    assert np.abs(got - m.transform_set(x, moments=True, method="reference")).max() < 1e-12
+    frames = np.random.default_rng(2).integers(0, 5, size=len(X))
+    F = m.transform_sets(X, frames, moments=True)
+    Fr = m.transform_sets(X, frames, moments=True, method="reference")
+    assert F.shape == (5, K * (1 + q)) and np.abs(F - Fr).max() < 1e-12
+    for f in (0, 3):
+        assert np.abs(F[f] - m.transform_set(X[frames == f], moments=True)).max() < 1e-12
+    assert np.array_equal(m.transform_set(np.zeros((0, 10)), moments=True), np.zeros(K * (1 + q)))

@@ -277,3 +277,48 @@ def test_bundled_kmeans_model_loads_and_estimates(bags):
     assert angles.shape == (42,) and joints.shape == (14, 3) and np.isfinite(joints).all()
     truth = next(iter(BagReader(str(bags["t"])).frames())).gt_joints
     assert np.mean(np.linalg.norm(joints - truth, axis=-1)) < 0.15  # metres, one frame
+
+
+@pytest.mark.parametrize("components", [0, 8])
+def test_moments_model_round_trips_and_paths_agree(bags, tmp_path, components):
+    """A model with the MPPCA latent moments (MomentMap: all K q, or a PCA of them): its
+    regressor takes K + m inputs, the file (moments and relevance vectors in float32)
+    predicts exactly as the model in memory, the single-frame path equals the batch path, and
+    a damaged moments array is refused by name."""
+    from voxpose_core.carve import carve_bag
+
+    cfg = EstimatorConfig(**SMALL, moments=1.0, moment_components=components)
+    est = train_from_bags([bags["a"], bags["b"]], cfg, log=lambda *a: None)
+    K, q = cfg.n_components, cfg.n_latent
+    m = K * q if components == 0 else components
+    assert est.moment_map_.n_features_ == K + m == est.regressor_.relevance_X_.shape[1]
+    obs = observe_bag(bags["t"], cfg).observations
+    X = est.feature_vectors(obs)
+    # the moments part weighs like the responsibilities over the training frames, here
+    # (test frames) within a factor of two
+    ratio = np.linalg.norm(X[:, K:], axis=1).mean() / np.linalg.norm(X[:, :K], axis=1).mean()
+    assert 0.5 < ratio < 2.0
+    path = tmp_path / "m.npz"
+    est.save(path)
+    again = PoseEstimator.load(path)
+    a1, j1 = est.predict_observations(obs)
+    a2, j2 = again.predict_observations(obs)
+    assert np.array_equal(a1, a2) and np.array_equal(j1, j2)
+    grid = carve_bag(str(bags["t"]))["grids"][0]
+    a3, _ = again.predict(grid)
+    np.testing.assert_allclose(a3, a1[0], rtol=0, atol=1e-9)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["moments_mean"] = arrays["moments_mean"][:-1]
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ModelError, match="moment arrays disagree"):
+        PoseEstimator.load(tmp_path / "bad.npz")
+
+
+def test_moments_need_mppca_features():
+    from voxpose_core.errors import VoxposeError
+
+    with pytest.raises(VoxposeError, match="moments are MPPCA statistics"):
+        EstimatorConfig.from_dict({"features": "kmeans", "moments": 1.0})
+    with pytest.raises(VoxposeError, match="moments and moment_components must be >= 0"):
+        EstimatorConfig.from_dict({"moments": -1.0})

@@ -789,8 +789,10 @@ class MPPCA(_BaseMixtureEM):
             self._feature_cache = c
         return c
 
-    def _block_exp(self, X: np.ndarray):
-        """``exp(log pi_k p(x_n | k) - max_k)`` of a block of rows and the row sums.
+    def _block_exp(self, X: np.ndarray, with_z: bool = False):
+        """``exp(log pi_k p(x_n | k) - max_k)`` of a block of rows and the row sums (and, with
+        ``with_z``, the projections ``z`` (n, q, K), latent-major, ``z[n, j, k]`` the j-th of
+        ``V_k^T (x_n - mu_k)``).
 
         The responsibilities of :meth:`predict_proba` are ``ex / total[:, None]``. The projection
         product is the one :func:`_log_prob_and_projections` forms (same operands and dtype, its
@@ -827,9 +829,36 @@ class MPPCA(_BaseMixtureEM):
         np.maximum(r, _LOG_TINY, out=r)
         np.exp(r, out=r)
         np.putmask(r, tiny, 0.0)
-        return r, r.sum(axis=1)
+        return (r, r.sum(axis=1), z) if with_z else (r, r.sum(axis=1))
 
-    def transform_set(self, descriptor_set: np.ndarray, method: str = "fast") -> np.ndarray:
+    def _moment_sums(self, X: np.ndarray):
+        """Per block of rows: responsibilities (n, K) and their latent moments
+        ``R[n, k] z[n, k, :]`` as (n, K q), component-major (column ``k q + j``)."""
+        ex, total, z = self._block_exp(X, with_z=True)
+        ex /= total[:, None]
+        rz = z.astype(np.float64)
+        rz *= ex[:, None, :]
+        return ex, rz.transpose(0, 2, 1).reshape(len(X), -1)
+
+    def _reference_moments(self, X: np.ndarray):
+        """:meth:`_moment_sums` by the E-step's own arithmetic (:func:`_log_prob_and_projections`
+        and :func:`responsibilities`), for tests."""
+        K, q = self.loadings_.shape[0], self.loadings_.shape[2]
+        Xb = X - self._shift
+        log_prob, z = _log_prob_and_projections(Xb, np.einsum("nd,nd->n", Xb, Xb), self._means_c,
+                                                self._V, self.noise_variance_, self._log_det,
+                                                self._V_aug)
+        resp, _ = responsibilities(log_prob, self._log_weights)
+        rz = resp[:, :, None] * z.astype(np.float64)
+        return resp, rz.reshape(len(X), K * q)
+
+    def n_features(self, moments: bool = False) -> int:
+        """Length of a frame's feature vector: K, or K (1 + q) with ``moments``."""
+        K, q = int(self.n_components), int(self.n_latent)
+        return K * (1 + q) if moments else K
+
+    def transform_set(self, descriptor_set: np.ndarray, method: str = "fast",
+                      moments: bool = False) -> np.ndarray:
         """Feature vector of one frame, eq. 5: the mean responsibility over its descriptors.
 
         Parameters
@@ -838,18 +867,31 @@ class MPPCA(_BaseMixtureEM):
         method : {"fast", "reference"}
             ``"reference"`` averages :meth:`predict_proba`; ``"fast"`` (:meth:`_block_exp`)
             forms the same float32 projections and differs by float64 round-off only.
+        moments : bool
+            Also the latent first moments (beyond the paper's eq. 5): for each component k the
+            mean over the descriptors of ``p(k | t_n) V_k^T (t_n - mu_k)``, where
+            ``V_k^T (t - mu_k) = L_k^T E[z | t, k]`` is the posterior mean of the latent
+            coordinates in the whitened frame of the Woodbury identity: where in its subspace
+            each component sees the frame's descriptors, not only how many it explains. The
+            same projections as the responsibilities, so almost free.
 
         Returns
         -------
-        ndarray of shape (K,)
-            Sums to one (all zeros for an empty set).
+        ndarray of shape (K,), or (K (1 + q),) with ``moments``
+            The responsibilities sum to one (all zeros for an empty set); then the moments,
+            component-major (entry ``K + k q + j``).
         """
         _check_method(method)
         self._check_fitted()
         d = self.means_.shape[1]
         descriptor_set = np.asarray(descriptor_set, dtype=np.float64).reshape(-1, d)
         if len(descriptor_set) == 0:
-            return np.zeros(len(self.weights_))
+            return np.zeros(self.n_features(moments))
+        if moments:
+            X = self._validate_data(descriptor_set)
+            resp, rz = (self._reference_moments(X) if method == "reference"
+                        else self._moment_sums(X))
+            return np.concatenate([resp.mean(axis=0), rz.mean(axis=0)])
         if method == "reference":
             return self.predict_proba(descriptor_set).mean(axis=0)  # eq. 5
         X = self._validate_data(descriptor_set)
@@ -861,7 +903,8 @@ class MPPCA(_BaseMixtureEM):
         return out / len(X)  # eq. 5
 
     def transform_sets(self, descriptors: np.ndarray, frame_index: np.ndarray,
-                       n_frames: int | None = None, method: str = "fast") -> np.ndarray:
+                       n_frames: int | None = None, method: str = "fast",
+                       moments: bool = False) -> np.ndarray:
         """Feature vectors (eq. 5) of many frames at once.
 
         Parameters
@@ -873,19 +916,32 @@ class MPPCA(_BaseMixtureEM):
         n_frames : int, optional
             Default ``frame_index.max() + 1``.
         method : {"fast", "reference"}
+        moments : bool
             As for :meth:`transform_set`.
 
         Returns
         -------
-        ndarray of shape (n_frames, K)
+        ndarray of shape (n_frames, K), or (n_frames, K (1 + q)) with ``moments``
             Rows sum to one (zeros for a frame without descriptors).
         """
         _check_method(method)
         X = self._validate_data(descriptors)
         frame_index, n_frames = check_frame_index(frame_index, len(X), n_frames)
         # block by block, so that the (n, K) responsibilities of a whole sequence never coexist
-        out = np.zeros((n_frames, len(self.weights_)))
-        if method == "reference":
+        out = np.zeros((n_frames, self.n_features(moments)))
+        if moments:
+            K = len(self.weights_)
+            starts, rows = self._blocks(len(X))
+            rows = max(1, rows // (1 + int(self.n_latent)))  # the (n, K q) moments too
+            for a in range(0, len(X), rows):
+                resp, rz = (self._reference_moments(X[a:a + rows]) if method == "reference"
+                            else self._moment_sums(X[a:a + rows]))
+                f = frame_index[a:a + len(resp)]
+                lo, hi = int(f.min()), int(f.max()) + 1  # the block's frames only: a sum into
+                part = out[lo:hi]                         # all n_frames rows costs (n_frames, K q)
+                part[:, :K] += frame_sums(resp, f - lo, hi - lo)
+                part[:, K:] += frame_sums(rz, f - lo, hi - lo)
+        elif method == "reference":
             for a, (resp, _) in self._resp_blocks(X, with_start=True):
                 out += frame_sums(resp, frame_index[a:a + len(resp)], n_frames)
         else:

@@ -61,6 +61,9 @@ class EstimatorConfig:
     mvrvm_max_candidates: int | None = None  # MVRVM max_candidates: basis centres considered
     seed: int = 0
     turns: int = 1                   # quarter-turn hypotheses at test time: 1, 2 or 4 (TURNS)
+    moments: float = 0.0             # MPPCA latent moments beside eq. 5, this weight (MomentMap);
+                                     # 0: eq. 5 alone, the paper's feature
+    moment_components: int = 0       # PCA of the moments to this many (0: all K q)
 
     @classmethod
     def from_dict(cls, d: dict, source="config") -> "EstimatorConfig":
@@ -85,6 +88,86 @@ class EstimatorConfig:
             raise VoxposeError(f"{source}: turns must be one of {sorted(TURNS)}, got {self.turns}")
         if not 0 < self.pose_variance <= 1:
             raise VoxposeError(f"{source}: pose_variance must be in (0, 1]")
+        if not float(self.moments) >= 0 or int(self.moment_components) < 0:
+            raise VoxposeError(f"{source}: moments and moment_components must be >= 0")
+        if float(self.moments) > 0 and self.features != "mppca":
+            raise VoxposeError(f"{source}: moments are MPPCA statistics: they need "
+                               f"features 'mppca', not {self.features!r}")
+
+
+# ----------------------------------------------------------------------------- features
+class MomentMap:
+    """MPPCA statistics of a frame -> its feature vector, when the latent moments are used.
+
+    The input rows are ``MPPCA.transform_sets(..., moments=True)``: eq. 5's K responsibilities,
+    then the K q latent first moments. The output keeps the responsibilities as they are and
+    appends the moments, centred on their training mean, reduced by PCA to ``n_components``
+    directions (0: all) and scaled so that their mean norm over the training frames is
+    ``weight`` times that of the responsibilities: the Gaussian kernel of the MVRVM sees both.
+
+    Why (measured, docs/RESULTS.md): the responsibilities of 200-dimensional descriptors are
+    nearly hard (mean largest 0.99), so eq. 5 is a histogram that tells which components a
+    frame's descriptors fall in, not where in them; the moments add where.
+
+    Attributes
+    ----------
+    mean_ : ndarray (K q,)
+    basis_ : ndarray (K q, m), float32-exact (stored in float32), or None (all K q kept)
+    scale_ : float
+    n_features_ : int, K + m
+    """
+
+    def __init__(self, n_components_mixture: int, weight: float = 1.0, n_components: int = 0):
+        self.K = int(n_components_mixture)
+        self.weight = float(weight)
+        self.n_components = int(n_components)
+
+    def fit(self, S: np.ndarray) -> "MomentMap":
+        S = np.asarray(S, dtype=np.float64)
+        H, Z = S[:, :self.K], S[:, self.K:]
+        self.mean_ = Z.mean(axis=0)
+        m = Z.shape[1] if self.n_components in (0, None) else min(self.n_components, Z.shape[1],
+                                                                   len(Z))
+        if m < Z.shape[1]:
+            _, _, Vt = np.linalg.svd(Z - self.mean_, full_matrices=False)
+            self.basis_ = Vt[:m].T.astype(np.float32).astype(np.float64)
+        else:
+            self.basis_ = None  # all of them
+        P = self._project(Z)
+        norm_h = float(np.linalg.norm(H, axis=1).mean())
+        norm_p = float(np.linalg.norm(P, axis=1).mean())
+        self.scale_ = self.weight * norm_h / norm_p if norm_p > 0 else 0.0
+        self.n_features_ = self.K + m
+        return self
+
+    def _project(self, Z):
+        P = Z - self.mean_
+        return P if self.basis_ is None else P @ self.basis_
+
+    def transform(self, S: np.ndarray) -> np.ndarray:
+        S = np.asarray(S, dtype=np.float64)
+        P = self._project(S[:, self.K:])
+        P *= self.scale_
+        return np.hstack([S[:, :self.K], P])
+
+    def to_arrays(self) -> dict:
+        basis = np.zeros((0, 0)) if self.basis_ is None else self.basis_
+        return {"moments_mean": self.mean_, "moments_basis": basis.astype(np.float32),
+                "moments_scale": np.array(self.scale_)}
+
+    @classmethod
+    def from_arrays(cls, a, cfg) -> "MomentMap":
+        m = cls(cfg.n_components, cfg.moments, cfg.moment_components)
+        m.mean_ = np.asarray(a["moments_mean"], dtype=np.float64)
+        basis = np.asarray(a["moments_basis"], dtype=np.float64)
+        m.scale_ = float(a["moments_scale"])
+        kq = cfg.n_components * cfg.n_latent
+        if m.mean_.shape != (kq,) or basis.ndim != 2 or basis.size and basis.shape[0] != kq:
+            raise ModelError(f"moment arrays disagree with K q = {kq}: mean {m.mean_.shape}, "
+                             f"basis {basis.shape}")
+        m.basis_ = basis if basis.size else None
+        m.n_features_ = cfg.n_components + (kq if m.basis_ is None else basis.shape[1])
+        return m
 
 
 # ----------------------------------------------------------------------------- per frame
@@ -255,10 +338,28 @@ class PoseEstimator:
         return MVRVM(width=width, tol=c.mvrvm_tol, max_iter=c.mvrvm_max_iter, rtol=c.mvrvm_rtol,
                      max_candidates=c.mvrvm_max_candidates)
 
+    @property
+    def _moments(self) -> bool:
+        return float(self.config.moments) > 0
+
     def feature_vectors(self, observations) -> np.ndarray:
-        """(N, K) feature vectors of many frames (eq. 5)."""
+        """(N, D) feature vectors of many frames (eq. 5, and the moments: :class:`MomentMap`)."""
         desc, idx = _stack(observations)
-        return self.features_.transform_sets(desc, idx, n_frames=len(observations))
+        return self._features(desc, idx, len(observations))
+
+    def _features(self, desc, idx, n_frames, **kw) -> np.ndarray:
+        """Feature vectors of the frames of stacked descriptors ``desc`` (frame ``idx``)."""
+        if not self._moments:
+            return self.features_.transform_sets(desc, idx, n_frames=n_frames, **kw)
+        S = self.features_.transform_sets(desc, idx, n_frames=n_frames, moments=True, **kw)
+        return self.moment_map_.transform(S)
+
+    def _frame_features(self, descriptors) -> np.ndarray:
+        """The feature vector of one frame (single-frame path)."""
+        if not self._moments:
+            return self.features_.transform_set(descriptors)  # eq. 5
+        S = self.features_.transform_set(descriptors, moments=True)
+        return self.moment_map_.transform(S[None])[0]
 
     # ---- training
     def fit(self, observations, angles, root_positions, true_heights=None, groups=None,
@@ -286,7 +387,15 @@ class PoseEstimator:
         log(f"  features: {c.features} K={c.n_components} on {len(keep)} of {len(desc)} "
             f"descriptors of {N} frames")
         self.features_ = self._new_features().fit(desc[keep])
-        X = self.features_.transform_sets(desc, idx, n_frames=N)
+        if self._moments:
+            S = self.features_.transform_sets(desc, idx, n_frames=N, moments=True)
+            self.moment_map_ = MomentMap(c.n_components, c.moments,
+                                         c.moment_components).fit(S)
+            X = self.moment_map_.transform(S)
+            log(f"  moments: {S.shape[1] - c.n_components} -> {X.shape[1] - c.n_components} "
+                f"dimensions, weight {c.moments:g}")
+        else:
+            X = self.features_.transform_sets(desc, idx, n_frames=N)
         t1 = time.perf_counter()
         self.pose_pca_ = PosePCA(variance=c.pose_variance, encoding=c.encoding,
                                  keep_torso=c.keep_torso).fit(angles)
@@ -316,6 +425,9 @@ class PoseEstimator:
             self.width_ = widths[0]
         keep = _cap(np.arange(N), c.max_train_frames, rng)
         self.regressor_ = self._new_regressor(self.width_).fit(X[keep], Y[keep])
+        if self._moments:  # the file keeps them in float32: the model in memory is the file's
+            R = self.regressor_
+            R.relevance_X_ = R.relevance_X_.astype(np.float32).astype(np.float64)
         self.n_train_ = len(keep)
         heights = np.array([o.height for o in observations])
         self.height_ratio_ = (float(np.median(np.asarray(true_heights) / heights))
@@ -376,7 +488,7 @@ class PoseEstimator:
         for j in range(n_turned):
             desc, idx = _stack([FrameObservation(o.turned[j], o.centroid, o.height)
                                 for o in observations])
-            X.append(self.features_.transform_sets(desc, idx, n_frames=len(observations)))
+            X.append(self._features(desc, idx, len(observations)))
         return self._pose_of(np.stack(X), observations)
 
     def _pose_of(self, X, observations):
@@ -416,7 +528,7 @@ class PoseEstimator:
             from .mppca import MPPCA
 
             ref = {"method": "reference"} if isinstance(self.features_, MPPCA) else {}
-            X = self.features_.transform_sets(desc, idx, n_frames=1, **ref)
+            X = self._features(desc, idx, 1, **ref)
             angles, root, scale = self._pose_of(X[None], obs)
             joints = self.joint_positions(angles, root, scale, method="reference")
             return angles[0], joints[0]
@@ -429,7 +541,7 @@ class PoseEstimator:
         joints. ``joint_positions(angles, root, height)[0]`` are :meth:`predict`'s joints."""
         self._check_fitted()
         obs = self.describer(grid, turns=self.turns)
-        X = np.stack([self.features_.transform_set(d)  # eq. 5, one frame per hypothesis
+        X = np.stack([self._frame_features(d)  # one frame per hypothesis
                       for d in (obs.descriptors,) + obs.turned])
         angles, root, scale = self._pose_of(X[:, None], [obs])
         return angles[0], root[0], scale[0]
@@ -480,8 +592,12 @@ class PoseEstimator:
             "validation_json": np.array(json.dumps(getattr(self, "validation_", []))),
         }
         arrays.update(_features_to_arrays(self.features_))
+        if self._moments:
+            arrays.update(self.moment_map_.to_arrays())
         arrays.update(self.pose_pca_.to_arrays())
         arrays.update(self.regressor_.to_arrays(include_sigma=False))
+        if self._moments:  # float32 (fit rounded them): the bulk of a model with moments
+            arrays["mvrvm_relevance_X"] = arrays["mvrvm_relevance_X"].astype(np.float32)
         t = self.template()
         arrays.update({"template_names": np.array(t.names), "template_parents": t.parents,
                        "template_offsets": t.offsets})
@@ -534,6 +650,8 @@ class PoseEstimator:
             cfg = EstimatorConfig.from_dict(json.loads(str(a["config_json"])), source=str(path))
             est = cls(cfg)
             est.features_ = _features_from_arrays(cfg, a)
+            if est._moments:
+                est.moment_map_ = MomentMap.from_arrays(a, cfg)
             read_regression(est, a)
             est.height_ratio_ = float(a["height_ratio"])
         except Exception as exc:
@@ -542,9 +660,11 @@ class PoseEstimator:
         W = est.regressor_.weights_
         if W.shape[0] != M + 3:
             raise ModelError(f"{path}: regressor has {W.shape[0]} outputs, expected {M + 3}")
-        d = est.regressor_.relevance_X_.shape[1] if est.regressor_.n_relevance_ else cfg.n_components
-        if d != cfg.n_components:
-            raise ModelError(f"{path}: regressor inputs ({d}) disagree with K={cfg.n_components}")
+        D = est.moment_map_.n_features_ if est._moments else cfg.n_components
+        d = est.regressor_.relevance_X_.shape[1] if est.regressor_.n_relevance_ else D
+        if d != D:
+            raise ModelError(f"{path}: regressor inputs ({d}) disagree with the {D} features "
+                             f"(K={cfg.n_components}{', with moments' if est._moments else ''})")
         if list(a["template_names"]) != list(est.template().names):
             raise ModelError(f"{path}: skeleton template is not the canonical CMU skeleton")
         est.source_ = str(path)
