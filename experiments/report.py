@@ -244,10 +244,14 @@ def write_report(R, md_path, fig_dir):
               f"{f2(r['right_hip'])} | {f2(r['mpjpe_mm'], 0)} | {ptxt} |")
 
     rd = R["reduced"]
-    rows = [("MPPCA (bundled model)", "full", R["default"], "mppca"),
-            ("MPPCA", "reduced", rd["mppca"], "mppca"),
-            ("k-means histogram", "reduced", rd["kmeans"], "kmeans"),
-            ("Agarwal & Triggs, 1 camera", "reduced", rd["agarwal_triggs"], "agarwal_triggs")]
+    moments = float(dm["config"].get("moments") or 0) > 0
+    ours = "MPPCA, eq. 5 + latent moments" if moments else "MPPCA"
+    rows = [(f"{ours} (bundled model)", "full", R["default"], "mppca"),
+            (ours, "reduced", rd["mppca"], "mppca")]
+    if "mppca_eq5" in rd:
+        rows.append(("MPPCA, eq. 5 alone (the paper's feature)", "reduced", rd["mppca_eq5"], "mppca"))
+    rows += [("k-means histogram", "reduced", rd["kmeans"], "kmeans"),
+             ("Agarwal & Triggs, 1 camera", "reduced", rd["agarwal_triggs"], "agarwal_triggs")]
     w("**Turning walk 09_12** (the paper's protocol: one walking test sequence that turns)")
     w("")
     t1(rows, "turn_09_12")
@@ -453,13 +457,20 @@ def reading(R, w):
     if isinstance(rd.get("agarwal_triggs"), dict):
         m, k, at = (rd[x]["all"] for x in ("mppca", "kmeans", "agarwal_triggs"))
         mt, kt, att = (rd[x]["turn_09_12"] for x in ("mppca", "kmeans", "agarwal_triggs"))
-        w(f"- **Features** (reduced scale, same frames): MPPCA {m['full_body']:.2f}, k-means {k['full_body']:.2f}, "
+        e5 = rd.get("mppca_eq5")
+        eq5_txt = (f" (eq. 5 alone, the paper's feature: {e5['all']['full_body']:.2f}, on 09_12 "
+                   f"{e5['turn_09_12']['full_body']:.2f})" if isinstance(e5, dict) else "")
+        w(f"- **Features** (reduced scale, same frames): MPPCA {m['full_body']:.2f}{eq5_txt}, k-means {k['full_body']:.2f}, "
           f"Agarwal-Triggs {at['full_body']:.2f} deg over all test frames; on 09_12 {mt['full_body']:.2f} / "
           f"{kt['full_body']:.2f} / {att['full_body']:.2f}. "
           + ("MPPCA is ahead, as in the paper's Table 1. " if m["full_body"] < min(k["full_body"], at["full_body"])
              else "MPPCA is not ahead of k-means here, the opposite of the paper's Table 1 (docs/RESULTS.md: the "
                   "MPPCA posteriors are nearly hard, so eq. 5 is close to a hard histogram while the k-means "
                   "votes are spread over 5 centres). ")
+          + ("Eq. 5 alone is behind k-means: the MPPCA posteriors are nearly hard (mean largest 0.99), so "
+             "eq. 5 is close to a hard histogram; the latent moments of the same mixture say where in its "
+             "components the descriptors lie. " if isinstance(e5, dict)
+             and e5["all"]["full_body"] > k["full_body"] else "")
           + f"The single camera loses most on the heading ({at['heading']:.1f} deg against "
           f"{m['heading']:.1f} for MPPCA on voxels) and on joint positions (MPJPE {at['mpjpe_mm']:.0f} mm "
           f"against {m['mpjpe_mm']:.0f}): a silhouette does not tell front from back, as the paper argues.")

@@ -587,11 +587,23 @@ def run(args):
     parts = [[train_obs[Path(b).stem], obs_key(str(b), carve0, st, desc0), 1, Path(b).stem]
              for b in train_bags]
     red = dict(dcfg)
+    red_eq5_widths = scale["red_width_factors"]
     red.update({"max_train_frames": scale["red_max_train"],
                 "max_descriptors": scale["red_descriptors"], "em_samples": scale["red_em_samples"],
-                "width_factors": scale["red_width_factors"], "seed": 0})
+                "width_factors": red_eq5_widths, "seed": 0})
+    if float(dcfg.get("moments") or 0) > 0:  # the width the bundled model's validation chose
+        val, wf = default.validation_ or [], list(dcfg["width_factors"])
+        if len(val) == len(wf) and val:
+            red["width_factors"] = [wf[min(range(len(val)),
+                                           key=lambda i: val[i]["val_mean_rms_deg"])]]
     specs = [{"name": "mppca", "config": dict(red, features="mppca"), "parts": parts},
-             {"name": "kmeans", "config": dict(red, features="kmeans"), "parts": parts}]
+             {"name": "kmeans", "config": dict(red, features="kmeans", moments=0.0,
+                                               moment_components=0), "parts": parts}]
+    if float(red.get("moments") or 0) > 0:  # the paper's feature alone beside ours
+        specs.insert(1, {"name": "mppca_eq5", "config": dict(red, features="mppca", moments=0.0,
+                                                             moment_components=0,
+                                                             width_factors=red_eq5_widths),
+                         "parts": parts})
     at_ok = (CORE / "agarwal_triggs.py").is_file()
     with T("C train reduced models (MPPCA, k-means, Agarwal-Triggs)"):
         if at_ok:
@@ -610,7 +622,7 @@ def run(args):
     R["reduced_models"] = {i["name"] if "name" in i else "agarwal_triggs": i for i in infos}
     with T("C evaluate reduced models"):
         R["reduced"] = {}
-        for name in ("mppca", "kmeans"):
+        for name in [s["name"] for s in specs]:
             est = PoseEstimator.load(R["reduced_models"][name]["path"])
             R["reduced"][name] = test_tables(evaluate_parts(est, test_obs))
         if at_ok:
@@ -806,7 +818,7 @@ def speed_stage(default, base_obs_path, red_info, train_obs, scale, root):
     feat, reg = [], []
     for o in d["obs"][:n]:
         t0 = time.perf_counter()
-        x = default.features_.transform_set(o.descriptors)[None]
+        x = default._frame_features(o.descriptors)[None]
         t1 = time.perf_counter()
         angles, root, h = default._pose_of(x[None], [o])
         default.joint_positions(angles, root, h)

@@ -316,11 +316,13 @@ def test_latent_moments_are_the_posterior_latent_means(dtype):
     assert got.shape == (K * (1 + q),) == (m.n_features(moments=True),)
     assert np.abs(got[:K] - m.transform_set(x)).max() < 1e-12
     assert np.abs(got[K:] - want.ravel()).max() < tol * max(1.0, np.abs(want).max())
-    assert np.abs(got - m.transform_set(x, moments=True, method="reference")).max() < 1e-12
+    # the reference forms the projections in the model's dtype, the fast path does not
+    ref_tol = 1e-6 if dtype == np.float32 else 1e-12
+    assert np.abs(got - m.transform_set(x, moments=True, method="reference")).max() < ref_tol
     frames = np.random.default_rng(2).integers(0, 5, size=len(X))
     F = m.transform_sets(X, frames, moments=True)
     Fr = m.transform_sets(X, frames, moments=True, method="reference")
-    assert F.shape == (5, K * (1 + q)) and np.abs(F - Fr).max() < 1e-12
-    for f in (0, 3):
-        assert np.abs(F[f] - m.transform_set(X[frames == f], moments=True)).max() < 1e-12
+    assert F.shape == (5, K * (1 + q)) and np.abs(F - Fr).max() < ref_tol
+    for f in (0, 3):  # the batch path is the single-frame path, bit for bit
+        assert np.array_equal(F[f], m.transform_set(X[frames == f], moments=True))
     assert np.array_equal(m.transform_set(np.zeros((0, 10)), moments=True), np.zeros(K * (1 + q)))

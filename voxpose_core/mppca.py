@@ -831,18 +831,32 @@ class MPPCA(_BaseMixtureEM):
         np.putmask(r, tiny, 0.0)
         return (r, r.sum(axis=1), z) if with_z else (r, r.sum(axis=1))
 
-    def _moment_sums(self, X: np.ndarray):
-        """Per block of rows: responsibilities (n, K) and their latent moments
-        ``R[n, k] z[n, k, :]`` as (n, K q), component-major (column ``k q + j``)."""
-        ex, total, z = self._block_exp(X, with_z=True)
+    def _moment_set(self, X: np.ndarray):
+        """Sums over the rows of one set: responsibilities (K,) and latent moments (K q,).
+
+        ``sum_n R_nk z_nk = sum_n R_nk V_k^T ([x_n, 1] - ...) = V_aug_k^T (sum_n R_nk [x_n, 1])``:
+        one (K, n) x (n, d + 1) product, then a (d + 1)-long dot per component and latent,
+        instead of forming ``R z`` (n, K q). The same sums as the E-step's arithmetic
+        (:meth:`_reference_moments`) but for the rounding of its float32 projections, which
+        are not formed here (~1e-7 relative).
+        """
+        _, V_lat, _, _, _, _ = self._inference_constants()
+        ex, total = self._block_exp(X)
         ex /= total[:, None]
-        rz = z.astype(np.float64)
-        rz *= ex[:, None, :]
-        return ex, rz.transpose(0, 2, 1).reshape(len(X), -1)
+        n, d = X.shape
+        K, q = len(self.weights_), self.loadings_.shape[2]
+        Xa = np.empty((n, d + 1))
+        Xa[:, :d], Xa[:, d] = X - self._shift, 1.0
+        A = ex.T @ Xa                                   # (K, d + 1)
+        V = V_lat.reshape(d + 1, q, K)                  # [d, j, k]: the latent-major columns
+        m = np.einsum("kd,djk->kj", A, V, dtype=np.float64, optimize=False)
+        return ex.sum(axis=0), m.reshape(-1)
 
     def _reference_moments(self, X: np.ndarray):
-        """:meth:`_moment_sums` by the E-step's own arithmetic (:func:`_log_prob_and_projections`
-        and :func:`responsibilities`), for tests."""
+        """Per block of rows: responsibilities (n, K) and their latent moments
+        ``R[n, k] z[n, k, :]`` as (n, K q), component-major (column ``k q + j``), by the E-step's
+        own arithmetic (:func:`_log_prob_and_projections`, :func:`responsibilities`): the
+        reference for :meth:`_moment_set`."""
         K, q = self.loadings_.shape[0], self.loadings_.shape[2]
         Xb = X - self._shift
         log_prob, z = _log_prob_and_projections(Xb, np.einsum("nd,nd->n", Xb, Xb), self._means_c,
@@ -889,9 +903,11 @@ class MPPCA(_BaseMixtureEM):
             return np.zeros(self.n_features(moments))
         if moments:
             X = self._validate_data(descriptor_set)
-            resp, rz = (self._reference_moments(X) if method == "reference"
-                        else self._moment_sums(X))
-            return np.concatenate([resp.mean(axis=0), rz.mean(axis=0)])
+            if method == "reference":
+                resp, rz = self._reference_moments(X)
+                return np.concatenate([resp.mean(axis=0), rz.mean(axis=0)])
+            r, m = self._moment_set(X)
+            return np.concatenate([r, m]) / len(X)
         if method == "reference":
             return self.predict_proba(descriptor_set).mean(axis=0)  # eq. 5
         X = self._validate_data(descriptor_set)
@@ -929,13 +945,20 @@ class MPPCA(_BaseMixtureEM):
         frame_index, n_frames = check_frame_index(frame_index, len(X), n_frames)
         # block by block, so that the (n, K) responsibilities of a whole sequence never coexist
         out = np.zeros((n_frames, self.n_features(moments)))
-        if moments:
+        if moments and method == "fast":
+            # frame by frame, as transform_set (the same numbers bit for bit): a frame's
+            # ~200 rows are a good block, and the moments need per-frame products anyway
+            order = np.argsort(frame_index, kind="stable")
+            bounds = np.searchsorted(frame_index[order], np.arange(n_frames + 1))
+            for f in np.flatnonzero(np.diff(bounds)):
+                r, m = self._moment_set(X[order[bounds[f]:bounds[f + 1]]])
+                out[f] = np.concatenate([r, m])
+        elif moments:
             K = len(self.weights_)
             starts, rows = self._blocks(len(X))
             rows = max(1, rows // (1 + int(self.n_latent)))  # the (n, K q) moments too
             for a in range(0, len(X), rows):
-                resp, rz = (self._reference_moments(X[a:a + rows]) if method == "reference"
-                            else self._moment_sums(X[a:a + rows]))
+                resp, rz = self._reference_moments(X[a:a + rows])
                 f = frame_index[a:a + len(resp)]
                 lo, hi = int(f.min()), int(f.max()) + 1  # the block's frames only: a sum into
                 part = out[lo:hi]                         # all n_frames rows costs (n_frames, K q)
