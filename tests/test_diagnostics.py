@@ -159,6 +159,7 @@ def test_model_info_of_the_bundled_model():
     assert info["K"] == est.config.n_components == 200
     assert info["M"] == est.pose_pca_.n_components_ > 0
     assert info["relevance_vectors"] == est.regressor_.n_relevance_ > 0
+    assert info["features"] == "mppca + moments (400)"  # the bundled model's feature map
 
 
 # ---------------------------------------------------------------------- real processes

@@ -47,8 +47,12 @@ def model_info(estimator, path) -> dict:
     """What :func:`estimator_status` reports of a loaded ``PoseEstimator``."""
     from voxpose_core.pipeline import MODEL_FORMAT, MODEL_VERSION
 
+    c = estimator.config
+    mm = getattr(estimator, "moment_map_", None)
+    features = (f"{c.features} + moments ({mm.n_features_ - c.n_components})"
+                if float(c.moments) > 0 and mm is not None else c.features)
     return {"model": str(path), "model_format": MODEL_FORMAT,  # load() refuses any other
-            "model_version": MODEL_VERSION, "features": estimator.config.features,
+            "model_version": MODEL_VERSION, "features": features,
             "K": int(estimator.config.n_components),
             "M": int(estimator.pose_pca_.n_components_),
             "relevance_vectors": int(estimator.regressor_.n_relevance_)}
