@@ -820,8 +820,8 @@ def speed_stage(default, base_obs_path, red_info, train_obs, scale, root):
         t0 = time.perf_counter()
         x = default._frame_features(o.descriptors)[None]
         t1 = time.perf_counter()
-        angles, root, h = default._pose_of(x[None], [o])
-        default.joint_positions(angles, root, h)
+        angles, root_pos, h = default._pose_of(x[None], [o])
+        default.joint_positions(angles, root_pos, h)
         t2 = time.perf_counter()
         feat.append(1e3 * (t1 - t0))
         reg.append(1e3 * (t2 - t1))
