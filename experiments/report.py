@@ -349,15 +349,17 @@ def write_report(R, md_path, fig_dir):
     w("|---|---|")
     w(f"| carving (6 x 640x480, l = h/60) | {sp['carve_ms']:.2f} |")
     w(f"| 3DSC descriptors (surface, basis voxels, soft votes) | {sp['describe_ms']:.2f} |")
-    w(f"| MPPCA features (eq. 5, K = 200) | {sp['features_ms']:.2f} |")
+    mom = float(R["default_model"]["config"].get("moments") or 0) > 0
+    w(f"| MPPCA features (eq. 5, K = 200{' + latent moments, PCA 400' if mom else ''}) | {sp['features_ms']:.2f} |")
     w(f"| MVRVM regression + pose decode + joints | {sp['regression_ms']:.2f} |")
     tot = sp['carve_ms'] + sp['describe_ms'] + sp['features_ms'] + sp['regression_ms']
     w(f"| **total** | **{tot:.2f}** ({1e3 / tot:.0f} frames/s) |")
     w("")
-    w("Training time per stage: the bundled model (full scale, `make model`, docs/RESULTS.md): 789 s wall, "
-      "of which carving + describing 12,476 frames ~240 s, MPPCA 115 s, pose PCA + MVRVM with the width "
-      "search ~435 s. The reduced models of this run: see Table 1's training cost line. MVRVM fit time "
-      "against training-set size (reduced MPPCA features, fixed width):")
+    w("Training time per stage: the bundled model (full scale, `make model`): docs/RESULTS.md (measured "
+      "when it was trained: 465 s wall, of which carving + describing 12,476 frames 112 s, MPPCA and the "
+      "moments 135 s, pose PCA + MVRVM with the width search 216 s). The reduced models of this run: see "
+      "Table 1's training cost line. MVRVM fit time against training-set size (reduced MPPCA features, "
+      "fixed width):")
     w("")
     w("| N frames | fit s | relevance vectors |")
     w("|---|---|---|")
