@@ -93,9 +93,24 @@ def read_until(proc, needles, timeout=20.0):
     return lines
 
 
+def pid_of(line):
+    """The pid of a ``started (pid N[, CPUs ...])`` line."""
+    return int(line.split("(pid ")[1].split(")")[0].split(",")[0])
+
+
 def pids(lines):
-    return [int(x.split("(pid ")[1].split(")")[0].split(",")[0]) for x in lines
-            if "started (pid" in x]
+    return [pid_of(x) for x in lines if "started (pid" in x]
+
+
+def interrupt(proc):
+    """SIGINT to the supervisor; its remaining output (it is killed if it does not end)."""
+    try:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return out
 
 
 def alive(pid):
@@ -118,11 +133,8 @@ def test_two_nodes_start_with_parameters_and_stop_on_sigint(toys):
                    for x in lines if " says " in x)  # the shipped Fast DDS profile
         children = pids(lines)
         assert len(children) == 2
-        proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        out = interrupt(proc)
     assert proc.returncode == 0, out
     assert "[launch] stopping alpha, beta" in out
     assert "alpha: stopped (code 0)" in out and "beta: stopped (code 0)" in out
@@ -187,17 +199,13 @@ def test_cpus_pin_the_node_process_and_its_threads(toys):
         lines = read_until(proc, ["[pinned] pinned says hi", "[free] free says hi"])
         started = {x.split("[launch] ")[-1].split(":")[0]: x for x in lines if "started (pid" in x}
         assert f"CPUs {one})" in started["pinned"] and "CPUs" not in started["free"]
-        pinned, free = (int(started[n].split("(pid ")[1].split(")")[0].split(",")[0])
-                        for n in ("pinned", "free"))
+        pinned, free = pid_of(started["pinned"]), pid_of(started["free"])
         tasks = list((Path("/proc") / str(pinned) / "task").iterdir())
         assert len(tasks) > 1  # rclpy's and DDS's threads
         assert all(os.sched_getaffinity(int(t.name)) == {one} for t in tasks)
         assert os.sched_getaffinity(free) == set(usable)
-        proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        out = interrupt(proc)
     assert proc.returncode == 0, out
 
 
