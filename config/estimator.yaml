@@ -13,4 +13,4 @@ estimator:
     summary_period: 10.0    # seconds between summary log lines (0: only at shutdown)
     threads: 1              # threads describing a frame (3DSC blocks); 2 where cores are spare
     turns: 0                # quarter-turn hypotheses per frame (1, 2, 4; 0: the model's, 1):
-                            # 2 and 4 are more accurate (docs/RESULTS.md), +3.5 / +20 ms a frame
+                            # 2 and 4 are more accurate (docs/RESULTS.md), +7 / +31 ms a frame
