@@ -789,10 +789,8 @@ class MPPCA(_BaseMixtureEM):
             self._feature_cache = c
         return c
 
-    def _block_exp(self, X: np.ndarray, with_z: bool = False):
-        """``exp(log pi_k p(x_n | k) - max_k)`` of a block of rows and the row sums (and, with
-        ``with_z``, the projections ``z`` (n, q, K), latent-major, ``z[n, j, k]`` the j-th of
-        ``V_k^T (x_n - mu_k)``).
+    def _block_exp(self, X: np.ndarray):
+        """``exp(log pi_k p(x_n | k) - max_k)`` of a block of rows and the row sums.
 
         The responsibilities of :meth:`predict_proba` are ``ex / total[:, None]``. The projection
         product is the one :func:`_log_prob_and_projections` forms (same operands and dtype, its
@@ -829,7 +827,7 @@ class MPPCA(_BaseMixtureEM):
         np.maximum(r, _LOG_TINY, out=r)
         np.exp(r, out=r)
         np.putmask(r, tiny, 0.0)
-        return (r, r.sum(axis=1), z) if with_z else (r, r.sum(axis=1))
+        return r, r.sum(axis=1)
 
     def _moment_set(self, X: np.ndarray):
         """Sums over the rows of one set: responsibilities (K,) and latent moments (K q,).
