@@ -193,6 +193,15 @@ def group_by(items: dict, labels: dict) -> dict:
     return out
 
 
+def validated_width_factor(config: dict, validation) -> float | None:
+    """The kernel width factor (of ``config["width_factors"]``) that a model's width search
+    chose: the one with the lowest validation error; None when the model did not search."""
+    factors, val = list(config.get("width_factors") or []), list(validation or [])
+    if not val or len(val) != len(factors):
+        return None
+    return factors[min(range(len(val)), key=lambda i: val[i]["val_mean_rms_deg"])]
+
+
 def pct_worse(value: float, base: float) -> float:
     """How much worse than ``base``, in % (negative: better)."""
     return 100.0 * (float(value) - float(base)) / float(base)

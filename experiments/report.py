@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.common import PAPER_FIG4, PAPER_RELEVANCE, PAPER_TABLE1, PAPER_TABLE2_MAP
+from experiments.common import (PAPER_FIG4, PAPER_RELEVANCE, PAPER_TABLE1, PAPER_TABLE2_MAP,
+                                validated_width_factor)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -507,12 +508,8 @@ def reading(R, w):
 
 
 def _picked_factor(dm):
-    val = dm.get("validation") or []
-    f = dm["config"].get("width_factors") or []
-    if len(val) == len(f) and val:
-        i = min(range(len(val)), key=lambda k: val[k]["val_mean_rms_deg"])
-        return f"{f[i]} of {list(f)}"
-    return "n/a"
+    f = validated_width_factor(dm["config"], dm.get("validation"))
+    return "n/a" if f is None else f"{f} of {list(dm['config']['width_factors'])}"
 
 
 def _hull_sizes(R):

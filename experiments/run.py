@@ -41,7 +41,8 @@ if str(ROOT) not in sys.path:
 
 from experiments.common import (PAPER_FIG4, PAPER_RELEVANCE, PAPER_TABLE1, PAPER_TABLE2_MAP,  # noqa: E402
                                 Cache, Timer, atomic_savez, config_key, file_fingerprint,
-                                frame_weighted_mean, pct_worse, pooled, source_fingerprint, table1_row)
+                                frame_weighted_mean, pct_worse, pooled, source_fingerprint, table1_row,
+                                validated_width_factor)
 
 CORE = ROOT / "voxpose_core"
 SRC = {  # the modules each kind of intermediate depends on
@@ -591,11 +592,9 @@ def run(args):
     red.update({"max_train_frames": scale["red_max_train"],
                 "max_descriptors": scale["red_descriptors"], "em_samples": scale["red_em_samples"],
                 "width_factors": red_eq5_widths, "seed": 0})
-    if float(dcfg.get("moments") or 0) > 0:  # the width the bundled model's validation chose
-        val, wf = default.validation_ or [], list(dcfg["width_factors"])
-        if len(val) == len(wf) and val:
-            red["width_factors"] = [wf[min(range(len(val)),
-                                           key=lambda i: val[i]["val_mean_rms_deg"])]]
+    picked = validated_width_factor(dcfg, default.validation_)
+    if float(dcfg.get("moments") or 0) > 0 and picked is not None:  # the bundled model's choice
+        red["width_factors"] = [picked]
     specs = [{"name": "mppca", "config": dict(red, features="mppca"), "parts": parts},
              {"name": "kmeans", "config": dict(red, features="kmeans", moments=0.0,
                                                moment_components=0), "parts": parts}]
