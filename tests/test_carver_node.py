@@ -186,6 +186,13 @@ def stop(proc, tmp_path, name="carver") -> str:
     return (tmp_path / f"{name}.log").read_text()
 
 
+def wait_log(tmp_path, name, needles, timeout=20.0) -> None:
+    """Until every one of ``needles`` is in the node's log (the log is asserted on after)."""
+    f = tmp_path / f"{name}.log"
+    Probe.wait_for(lambda: all(n in f.read_text(errors="replace") for n in needles),
+                   timeout=timeout, what=f"{needles} in {f.name}")
+
+
 def grids_of(msgs, topic):
     from voxpose_ros.convert import msg_to_voxel_grid, stamp_ns
 
@@ -296,7 +303,10 @@ def test_bad_input_is_logged_with_topic_and_field_and_carving_goes_on(bags, fram
             time.sleep(0.03)
         probe.wait_for(lambda: len(probe.got[names.VOXELS_TOPIC]) >= len(good),
                        what="the good frames' grids")
-        time.sleep(1.5)  # the graph check (1 s) sees the stranger and the garbage
+        # the graph check (every 1 s) reports the stranger and the garbage once the carver's
+        # participant has discovered theirs, which can take a few seconds
+        wait_log(tmp_path, "carver", ["/cameras/cam9/silhouette: camera 'cam9'",
+                                      "/cameras/cam4/silhouette: a publisher sends"])
         assert carver.poll() is None  # still running
     finally:
         log = stop(carver, tmp_path)

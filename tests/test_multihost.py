@@ -39,12 +39,13 @@ PROFILE = REPO / "config" / "fastdds_multihost.xml"
 N_FRAMES = 12
 ADDR = {"a": "10.77.0.1", "b": "10.77.0.2"}
 
-# Run in namespace B: reports what it sees of the graph and every /joint_states stamp, one JSON
-# object a line, until stdin closes.
+# Run in namespace B: reports what it sees of the graph, every /joint_states stamp and every
+# /voxpose/status (A's carver's too), one JSON object a line, until stdin closes.
 WATCHER = r"""
 import json, sys, threading
 from voxpose_ros import qos, runtime
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 lock = threading.Lock()
 def say(**kw):
     with lock:
@@ -54,6 +55,8 @@ spun = runtime.ThreadedNode("multihost_watcher")
 n = spun.node
 n.create_subscription(JointState, "/joint_states", lambda m: say(
     js=m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), qos.stream_qos(100))
+n.create_subscription(String, "/voxpose/status", lambda m: say(status=json.loads(m.data)),
+                      qos.stream_qos(20))
 done = threading.Event()
 threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
 while not done.wait(0.2):
@@ -107,6 +110,28 @@ def ns_env(tmp_path, peer: str) -> dict:
     return env
 
 
+def linked(graph: dict, status: dict) -> bool:
+    """B's watcher sees the carver, and the nodes' own ends have matched: the carver's /voxels
+    writer both readers (estimator, recorder), the estimator's reader the carver, its
+    /joint_states writer both readers (recorder, watcher). A participant's discovery of another
+    can take a few seconds, and each side finds the other on its own: the watcher's view of the
+    graph says nothing of the carver's."""
+    carver, est = status.get("carver", {}), status.get("estimator", {})
+    return (graph.get("voxels_pubs", 0) >= 1
+            and carver.get("subscribers", {}).get(names.VOXELS_TOPIC, 0) >= 2
+            and est.get("publishers", {}).get(names.VOXELS_TOPIC, 0) >= 1
+            and est.get("subscribers", {}).get(names.JOINT_STATES_TOPIC, 0) >= 2)
+
+
+def tails(tmp_path, lines: int = 15) -> str:
+    """The end of every node's log, for a failure's message."""
+    out = []
+    for f in sorted(tmp_path.glob("*.log")) + sorted(tmp_path.glob("*.err")):
+        text = f.read_text(errors="replace").splitlines()[-lines:]
+        out.append(f"--- {f.name}\n" + "\n".join(text))
+    return "\n".join(out)
+
+
 def veth_bytes(ns: str, dev: str) -> dict:
     (link,) = json.loads(sh("ip", "-n", ns, "-s", "-j", "link", "show", "dev", dev).stdout)
     return {"tx": link["stats64"]["tx"]["bytes"], "rx": link["stats64"]["rx"]["bytes"]}
@@ -143,21 +168,23 @@ def test_pipeline_across_namespaces_gives_every_frame_as_a_joint_state(netns, tm
               "summary_period:=0.0")
         start("estimator", "b", "voxpose_ros.estimator", "queue_depth:=1000",
               "summary_period:=0.0")
-        start("recorder", "b", "voxpose_ros.recorder", f"output:={out}", 
+        start("recorder", "b", "voxpose_ros.recorder", f"output:={out}",
               f"topics:=[{names.VOXELS_TOPIC},{names.JOINT_STATES_TOPIC},"
               f"{names.GT_JOINT_STATES_TOPIC}]")
         watcher = start("watcher", "b", None, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        end = time.monotonic() + 40
-        graph = {}
-        while time.monotonic() < end:  # B sees A's carver; estimator and recorder listen
-            line = watcher.stdout.readline()
+        end = time.monotonic() + 60
+        graph, status = {}, {}
+        while time.monotonic() < end and not linked(graph, status):
+            line = watcher.stdout.readline()  # B sees A's carver; the nodes' own ends match
             if not line:
                 break
-            graph = json.loads(line)
-            if graph.get("voxels_pubs", 0) >= 1 and graph.get("voxels_subs", 0) >= 2 and \
-                    graph.get("js_pubs", 0) >= 1:
-                break
-        assert graph.get("voxels_pubs", 0) >= 1, f"namespace B never saw the carver: {graph}"
+            said = json.loads(line)
+            if "status" in said:
+                status[said["status"]["node"]] = said["status"]
+            elif "js" not in said:
+                graph = said
+        assert linked(graph, status), \
+            f"the pipeline never linked up: graph {graph}, status {status}\n{tails(tmp_path)}"
         # the player waits for the carver (A) and for the recorder (B) on the ground truth
         player = start("player", "a", "voxpose_ros.player", f"bag:={bag}", "rate:=1.0",
                        "wait_for_subscribers:=1",
@@ -189,14 +216,13 @@ def test_pipeline_across_namespaces_gives_every_frame_as_a_joint_state(netns, tm
     logs = {n: (tmp_path / f"{n}.log").read_text() for n in ("player", "carver", "recorder")}
     assert "playing without" not in logs["player"]
     assert procs["recorder"].returncode == 0, logs["recorder"]
-    assert sorted(seen) == frames  # B's watcher: one JointState a frame, live
+    assert sorted(seen) == frames, tails(tmp_path)  # B's watcher: a JointState a frame, live
 
     reader = BagReader(out)  # B's recording, with the rig that came from A's player
     assert reader.rig_yaml() == rig.read_text()
     voxels = [s for s, _g in reader.voxel_grids(names.VOXELS_TOPIC)]
     joint_states = list(reader.joint_states(names.JOINT_STATES_TOPIC)[0])
     truth = list(reader.joint_states(names.GT_JOINT_STATES_TOPIC)[0])
-    print("DEBUG", len(voxels), len(joint_states), len(truth))
     assert voxels == frames and joint_states == frames and truth == frames
     payload = sum(len(d) for t, _ty, _l, _p, d in reader.raw_messages([names.VOXELS_TOPIC]))
     sent = after["tx"] - before["tx"]

@@ -37,7 +37,10 @@ rates, counts, carve time and capture-to-publish latency); every
 came), ``complete_ms`` (capture stamp to the frame complete) and ``latency_ms`` (capture stamp to
 ``/voxels`` published) (``median``, ``p99``, ``last``; latencies only for live stamps),
 ``ready``, ``cameras``: name -> ``rate_hz``, ``received``, ``bad``, ``lost``, ``losses``,
-``missing``, ``late``, ``repeated``, ``backwards``. The same, as ``diagnostic_msgs/msg/DiagnosticArray``, on ``/diagnostics``
+``missing``, ``late``, ``repeated``, ``backwards``; ``publishers``: input topic -> matched
+publishers, ``subscribers``: ``{"/voxels": matched subscriptions}`` (a tool that starts a
+stream waits for these, not for its own view of the graph: discovery is per participant and
+can take seconds). The same, as ``diagnostic_msgs/msg/DiagnosticArray``, on ``/diagnostics``
 (:mod:`voxpose_ros.diagnostics`: a status per camera and one for the carver).
 
 Topics of cameras that are not in the rig, or that carry another type, are reported once; a
@@ -352,7 +355,10 @@ class Carver(Node):
                "ready": self.ready, "carve_ms": self._carve_ms.summary(),
                "finish_ms": self._finish_ms.summary(),
                "latency_ms": self._latency_ms.summary(),
-               "complete_ms": self._complete_ms.summary()}
+               "complete_ms": self._complete_ms.summary(),
+               # matched ends: writers this node hears, readers that hear it
+               "publishers": {t: sub.get_publisher_count() for t, sub in self._subs.items()},
+               "subscribers": {names.VOXELS_TOPIC: self._voxels.get_subscription_count()}}
         if self._sync is None:
             return out
         s = self._sync.stats()

@@ -29,9 +29,10 @@ non-positive ``voxel_size``, an empty grid) is logged naming the topic and the f
 code 2 (``runtime.run_node``).
 
 Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (counts,
-estimate time, capture-to-publish latency of live stamps), like the carver's, and the same with
-the model in use as ``diagnostic_msgs/msg/DiagnosticArray`` on ``/diagnostics``; every
-``summary_period`` and at shutdown one log line.
+estimate time, capture-to-publish latency of live stamps, ``publishers``: ``{"/voxels":
+matched publishers}``, ``subscribers``: output topic -> matched subscriptions), like the
+carver's, and the same with the model in use as ``diagnostic_msgs/msg/DiagnosticArray`` on
+``/diagnostics``; every ``summary_period`` and at shutdown one log line.
 
 BLAS: the node runs OpenBLAS on one thread unless ``OPENBLAS_NUM_THREADS`` is set (it must be
 set before NumPy loads, so it is done on import): on two busy cores a frame took 17 ms with one
@@ -144,7 +145,7 @@ class Estimator(Node):
         self._est.predict(warmup_grid(self._est.config.divisions))
         self.warmup_ms = (time.perf_counter() - t0) * 1e3
         self.ready = True
-        self.create_subscription(  # raw: garbage CDR is reported, not dropped unseen
+        self._voxels_sub = self.create_subscription(  # raw: garbage CDR is reported
             runtime.message_class(VOXEL_GRID_TYPE), names.VOXELS_TOPIC, convert.checked_callback(
                 VOXEL_GRID_TYPE, names.VOXELS_TOPIC, self._on_voxels, self._on_undecodable),
             sub_qos, raw=True)
@@ -236,7 +237,12 @@ class Estimator(Node):
                 "published": self.published, "skipped": self.skipped, "bad": self.bad,
                 "pending": pending, "predict_ms": self._predict_ms.summary(),
                 "latency_ms": self._latency_ms.summary(),
-                "arrival_ms": self._arrival_ms.summary()}
+                "arrival_ms": self._arrival_ms.summary(),
+                # matched ends: writers this node hears, readers that hear it
+                "publishers": {names.VOXELS_TOPIC: self._voxels_sub.get_publisher_count()},
+                "subscribers": {names.JOINT_STATES_TOPIC:
+                                self._joint_states.get_subscription_count(),
+                                names.JOINTS_TOPIC: self._joints.get_subscription_count()}}
 
     def _publish_status(self) -> None:
         s = self.stats()
