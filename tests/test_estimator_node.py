@@ -103,10 +103,15 @@ def stop(proc, tmp_path) -> str:
 
 
 def wait_ready(probe, proc):
-    """The estimator is up (its status arrives) and its /joint_states publisher is matched."""
-    probe.wait_for(lambda: proc.poll() is not None or (
-        probe.status() is not None and probe.node.count_publishers(names.JOINT_STATES_TOPIC)),
-        what="the estimator's status")
+    """The estimator is up (its status arrives) and its writers have matched the probe's readers
+    (its status says so; the probe seeing the writers would not: each side discovers the other
+    on its own)."""
+    def linked():
+        s = probe.status("estimator")
+        return s is not None and all(s["subscribers"][t] >= 1 for t in (
+            names.JOINT_STATES_TOPIC, names.JOINTS_TOPIC))
+
+    probe.wait_for(lambda: proc.poll() is not None or linked(), what="the estimator's status")
     assert proc.poll() is None, "the estimator died"
 
 
@@ -217,8 +222,13 @@ def test_overload_keeps_the_newest_and_counts_skipped(grids, offline, probe, tmp
         probe.wait_for(lambda: probe.status()["pending"] == 0, what="an idle estimator")
         time.sleep(0.3)
         s = probe.status()
+        probe.node.destroy_publisher(pub)  # the status follows the matched ends
+        probe.wait_for(lambda: probe.status()["publishers"] == {names.VOXELS_TOPIC: 0},
+                       what="the estimator's status to lose the /voxels publisher")
     finally:
         stop(est, tmp_path)
+    assert s["publishers"] == {names.VOXELS_TOPIC: 1}
+    assert s["subscribers"] == {names.JOINT_STATES_TOPIC: 1, names.JOINTS_TOPIC: 1}
     stamps = [stamp_of(m) for m in js]
     assert stamps == sorted(set(stamps))  # each at most once, in order
     assert s["published"] == len(js) and s["bad"] == 0
