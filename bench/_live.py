@@ -176,8 +176,14 @@ def start_pipeline(node, status: dict, rig_file, env: dict, tmp: Path, queue_dep
                                 env, tmp, "estimator", (cpus or {}).get("estimator")),
     }
     end = time.monotonic() + timeout
+    def linked():  # the nodes' own ends matched (their status), not only this node's view
+        c, e = status.get("carver", {}), status.get("estimator", {})
+        return (c.get("ready") and e.get("ready")
+                and c.get("subscribers", {}).get("/voxels", 0) >= 2
+                and e.get("subscribers", {}).get("/joint_states", 0) >= 1)
+
     while not (node.count_publishers("/joint_states") and node.count_subscribers("/voxels") >= 2
-               and all(status.get(n, {}).get("ready") for n in ("carver", "estimator"))):
+               and linked()):
         if time.monotonic() > end or any(p.poll() is not None for p in procs.values()):
             print(f"{label}: the nodes did not come up (logs in {tmp})")
             for p in procs.values():

@@ -51,7 +51,8 @@ def estimator_stats(received=30, published=30, skipped=0, bad=0):
     return {"node": "estimator", "uptime_s": 1.0, "model": MODEL["model"],
             "received": received, "published": published, "skipped": skipped, "bad": bad,
             "pending": 0, "predict_ms": {"median": 17.0, "p99": 25.0, "last": 16.0},
-            "latency_ms": {}}
+            "latency_ms": {}, "publishers": {"/voxels": 1},
+            "subscribers": {"/joint_states": 2, "/joints": 0}}
 
 
 def values(status) -> dict:
@@ -142,6 +143,8 @@ def test_estimator_names_the_model_and_warns_only_on_skips_in_the_last_period():
     assert (v["K"], v["M"], v["relevance_vectors"]) == ("200", "13", "1793")
     assert_numeric(st, ESTIMATOR_KEYS)
     assert v["estimate_ms_median"] == "17.0" and v["latency_ms_median"] == "nan"
+    assert (v["/voxels publishers"], v["/joint_states subscribers"], v["/joints subscribers"]) \
+        == ("1", "2", "0")
     prev = estimator_stats(20, 18, skipped=2)
     skipping = diagnostics.estimator_status(estimator_stats(30, 24, skipped=6), MODEL, prev)
     assert skipping.level == DiagnosticStatus.WARN and "4 frames skipped" in skipping.message
@@ -220,8 +223,11 @@ def test_carver_and_estimator_publish_diagnostics(tmp_path):
     me = carver_st["voxpose carver"]
     assert values(me)["carved"] == str(N_FRAMES) and values(me)["min_views"] == "6"
     assert float(values(me)["carve_ms_median"]) > 0
+    assert values(me)["/voxels subscribers"] == "1"  # the probe (the estimator listens elsewhere)
+    assert not any(k.startswith("/cameras/") for k in values(me))  # those are per camera
     _, est = latest("voxpose estimator")
     v = values(est["voxpose estimator"])
     assert v["model"] == str(DEFAULT_MODEL) and v["model_format"] == "voxpose-model"
     assert int(v["K"]) == 200 and int(v["M"]) > 0 and int(v["relevance_vectors"]) > 0
     assert_numeric(est["voxpose estimator"], ESTIMATOR_KEYS)
+    assert v["/unused publishers"] == "0"  # /voxels remapped to /unused: nobody publishes there

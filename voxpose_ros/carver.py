@@ -356,9 +356,9 @@ class Carver(Node):
                "finish_ms": self._finish_ms.summary(),
                "latency_ms": self._latency_ms.summary(),
                "complete_ms": self._complete_ms.summary(),
-               # matched ends: writers this node hears, readers that hear it
-               "publishers": {t: sub.get_publisher_count() for t, sub in self._subs.items()},
-               "subscribers": {names.VOXELS_TOPIC: self._voxels.get_subscription_count()}}
+               # matched ends (resolved topic names): writers it hears, readers it reaches
+               "publishers": runtime.matched(self._subs.values()),
+               "subscribers": runtime.matched([self._voxels])}
         if self._sync is None:
             return out
         s = self._sync.stats()

@@ -94,7 +94,8 @@ def carver_statuses(stats: dict, previous: dict | None = None, stale=(), min_vie
               "dropped": stats.get("dropped"), "pending": stats.get("pending"),
               "min_views": min_views, "cameras": len(stats.get("cameras", {})),
               **_percentiles("carve_ms", stats["carve_ms"]),
-              **_percentiles("latency_ms", stats["latency_ms"])}
+              **_percentiles("latency_ms", stats["latency_ms"]),
+              **_matched(stats, cameras=False)}
     dropped = (stats.get("dropped") or 0) - (previous or {}).get("dropped", 0)
     if stats.get("rig") is None:
         level, text = WARN, "waiting for the rig"
@@ -117,8 +118,20 @@ def estimator_status(stats: dict, model: dict, previous: dict | None = None):
     values = {**model, **{k: stats[k] for k in ("received", "published", "skipped", "bad",
                                                  "pending")},
               **_percentiles("estimate_ms", stats["predict_ms"]),
-              **_percentiles("latency_ms", stats["latency_ms"])}
+              **_percentiles("latency_ms", stats["latency_ms"]),
+              **_matched(stats)}
     return _status(level, f"voxpose {stats['node']}", text, "", values)
+
+
+def _matched(stats: dict, cameras: bool = True) -> dict:
+    """The node's matched ends: ``"<topic> publishers"`` (writers it hears) and ``"<topic>
+    subscribers"`` (readers it reaches); without ``cameras``, not the per-camera inputs."""
+    out = {}
+    for kind in ("publishers", "subscribers"):
+        for topic, n in (stats.get(kind) or {}).items():
+            if cameras or not topic.startswith("/cameras/"):
+                out[f"{topic} {kind}"] = n
+    return out
 
 
 def _percentiles(key: str, summary: dict) -> dict:

@@ -238,11 +238,9 @@ class Estimator(Node):
                 "pending": pending, "predict_ms": self._predict_ms.summary(),
                 "latency_ms": self._latency_ms.summary(),
                 "arrival_ms": self._arrival_ms.summary(),
-                # matched ends: writers this node hears, readers that hear it
-                "publishers": {names.VOXELS_TOPIC: self._voxels_sub.get_publisher_count()},
-                "subscribers": {names.JOINT_STATES_TOPIC:
-                                self._joint_states.get_subscription_count(),
-                                names.JOINTS_TOPIC: self._joints.get_subscription_count()}}
+                # matched ends (resolved topic names): writers it hears, readers it reaches
+                "publishers": runtime.matched([self._voxels_sub]),
+                "subscribers": runtime.matched([self._joint_states, self._joints])}
 
     def _publish_status(self) -> None:
         s = self.stats()

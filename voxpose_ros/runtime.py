@@ -527,6 +527,21 @@ def run_node(node_factory: Callable, args: Optional[List[str]] = None, name: Opt
     return code
 
 
+def matched(ends) -> dict:
+    """``{resolved topic: matched count}`` of publishers (subscriptions matched) and
+    subscriptions (publishers matched), for a node's status: what it really reaches, which a
+    tool's own view of the graph does not tell (each participant discovers the others on its
+    own, seconds apart at times)."""
+    out = {}
+    for e in ends:
+        if e is None:
+            continue
+        n = e.get_subscription_count() if hasattr(e, "get_subscription_count") \
+            else e.get_publisher_count()
+        out[e.topic_name] = int(n)
+    return out
+
+
 class ThreadedNode:
     """An rclpy node in its own context, spun by a single-threaded executor in a daemon thread.
 
