@@ -789,8 +789,10 @@ class MPPCA(_BaseMixtureEM):
             self._feature_cache = c
         return c
 
-    def _block_exp(self, X: np.ndarray):
-        """``exp(log pi_k p(x_n | k) - max_k)`` of a block of rows and the row sums.
+    def _block_exp(self, X: np.ndarray, keep_z: bool = False):
+        """``exp(log pi_k p(x_n | k) - max_k)`` of a block of rows and the row sums (and, with
+        ``keep_z``, the projections ``z[n, j, k] = (V_k^T (x_n - mu_k))_j``, float32 for a
+        float32 model).
 
         The responsibilities of :meth:`predict_proba` are ``ex / total[:, None]``. The projection
         product is the one :func:`_log_prob_and_projections` forms (same operands and dtype, its
@@ -805,11 +807,7 @@ class MPPCA(_BaseMixtureEM):
         Xa = np.empty((n, d + 1), dtype=V_lat.dtype)
         Xa[:, :d], Xa[:, d] = Xb, 1.0
         z = (Xa @ V_lat).reshape(n, q, K)  # one BLAS product for all components
-        z2 = np.square(z[:, 0], dtype=np.float64)  # |z|^2 in float64, latent by latent
-        for j in range(1, q):
-            zj = z[:, j].astype(np.float64)
-            zj *= zj
-            z2 += zj
+        z2 = np.einsum("njk,njk->nk", z, z, dtype=np.float64)  # |z|^2, summed in float64
         r = Xb @ means_t  # -> |x - mu|^2 - |V^T (x - mu)|^2 (Woodbury), then the log joint
         r *= -2.0
         r += np.einsum("nd,nd->n", Xb, Xb)[:, None]
@@ -827,27 +825,19 @@ class MPPCA(_BaseMixtureEM):
         np.maximum(r, _LOG_TINY, out=r)
         np.exp(r, out=r)
         np.putmask(r, tiny, 0.0)
-        return r, r.sum(axis=1)
+        return (r, r.sum(axis=1), z) if keep_z else (r, r.sum(axis=1))
 
     def _moment_set(self, X: np.ndarray):
         """Sums over the rows of one set: responsibilities (K,) and latent moments (K q,).
 
-        ``sum_n R_nk z_nk = sum_n R_nk V_k^T ([x_n, 1] - ...) = V_aug_k^T (sum_n R_nk [x_n, 1])``:
-        one (K, n) x (n, d + 1) product, then a (d + 1)-long dot per component and latent,
-        instead of forming ``R z`` (n, K q). The same sums as the E-step's arithmetic
-        (:meth:`_reference_moments`) but for the rounding of its float32 projections, which
-        are not formed here (~1e-7 relative).
+        ``sum_n R_nk z_nk``, contracted straight from the projections that the responsibilities
+        were computed from (one einsum over n, summed in float64): the arithmetic of the E-step
+        (:meth:`_reference_moments`, which forms ``R z`` (n, K q) first) but for the order of
+        the sums.
         """
-        _, V_lat, _, _, _, _ = self._inference_constants()
-        ex, total = self._block_exp(X)
+        ex, total, z = self._block_exp(X, keep_z=True)
         ex /= total[:, None]
-        n, d = X.shape
-        K, q = len(self.weights_), self.loadings_.shape[2]
-        Xa = np.empty((n, d + 1))
-        Xa[:, :d], Xa[:, d] = X - self._shift, 1.0
-        A = ex.T @ Xa                                   # (K, d + 1)
-        V = V_lat.reshape(d + 1, q, K)                  # [d, j, k]: the latent-major columns
-        m = np.einsum("kd,djk->kj", A, V, dtype=np.float64, optimize=False)
+        m = np.einsum("nk,njk->kj", ex, z, dtype=np.float64)
         return ex.sum(axis=0), m.reshape(-1)
 
     def _reference_moments(self, X: np.ndarray):
