@@ -43,9 +43,11 @@ def bench(args) -> int:
 
     node, close = node_in_thread("bench_receiver")
     receive_outputs(node, joint_states, voxels, on_status)
+    model = {"model": str(Path(args.model).resolve())} if args.model else {}
     procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_pipeline_live",
                            carver={"carve_on_arrival": not args.carve_whole},
-                           estimator={"threads": args.threads}, cpus=pinning(args.pin))
+                           estimator={"threads": args.threads, **model},
+                           cpus=pinning(args.pin))
     if procs is None:
         close()
         return 1
@@ -114,6 +116,8 @@ def main(argv=None) -> int:
                     "its default)")
     ap.add_argument("--carve-whole", action="store_true", help="the carver's "
                     "carve_on_arrival off: each frame carved once complete")
+    ap.add_argument("--model", default=None, help="the estimator's model file (default: the "
+                    "bundled one; voxpose_core/data/models/fast.npz: the faster one)")
     ap.add_argument("--pin", action="store_true", help="the estimator alone on the last CPU, "
                     "the carver and the cameras on the others (voxpose launch's cpus)")
     return bench(ap.parse_args(argv))

@@ -2,6 +2,7 @@
 
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -264,14 +265,23 @@ def test_regressor_options_reach_the_mvrvm(bags):
     assert cfg2.mvrvm_rtol == 1e-5 and cfg2.mvrvm_max_candidates == 30
 
 
-def test_bundled_kmeans_model_loads_and_estimates(bags):
-    """The second bundled model (k-means features, docs/RESULTS.md) is a valid model file."""
+@pytest.mark.parametrize("name", ["kmeans", "fast"])
+def test_bundled_alternative_models_load_and_estimate(bags, name):
+    """The other bundled models (docs/RESULTS.md) are valid model files: k-means features, and
+    the faster MPPCA model (5 latent dimensions, 150 basis voxels; experiments/fast_model.yaml,
+    whose settings it was trained with)."""
     from voxpose_core.carve import carve_bag
     from voxpose_core.kmeans_features import KMeansFeatures
-    from voxpose_core.pipeline import DEFAULT_MODEL
+    from voxpose_core.mppca import MPPCA
+    from voxpose_core.pipeline import DEFAULT_MODEL, load_config_file
 
-    est = PoseEstimator.load(DEFAULT_MODEL.parent / "kmeans.npz")
-    assert isinstance(est.features_, KMeansFeatures) and est.config.features == "kmeans"
+    est = PoseEstimator.load(DEFAULT_MODEL.parent / f"{name}.npz")
+    if name == "kmeans":
+        assert isinstance(est.features_, KMeansFeatures) and est.config.features == "kmeans"
+    else:
+        assert isinstance(est.features_, MPPCA) and est.features_.n_latent == 5
+        repo = Path(__file__).resolve().parents[1]
+        assert est.config == load_config_file(repo / "experiments" / "fast_model.yaml")
     g = carve_bag(str(bags["t"]))["grids"][0]
     angles, joints = est.predict(g)
     assert angles.shape == (42,) and joints.shape == (14, 3) and np.isfinite(joints).all()

@@ -274,6 +274,7 @@ def run_pipeline(bag: Path, out: Path, model, stamps, topics, log) -> dict:
                 time.monotonic() - monitor.last_output > QUIET_SEC and monitor.pending() == 0),
                   60.0 + n_frames / 5.0, nodes.values(), "the last frames")
             t["done"] = time.monotonic()
+            t["status"] = {k: dict(v) for k, v in monitor.status.items()}
         finally:
             codes = {n: nodes[n].stop(config.stop_timeout)
                      for n in ("player",) + PIPELINE}  # upstream first
@@ -295,6 +296,23 @@ def recorded(out: Path) -> dict:
                                                                  reader.messages()):
         got.setdefault(topic, {})[int(stamp)] = (int(log_time), msg)
     return got
+
+
+def _pace(status: dict, stamps) -> list:
+    """A line with the nodes' own per-frame times (their last status), and a word when the
+    estimator is slower than the frames come: then frames queue and the latency grows."""
+    est = status.get("estimator", {}).get("predict_ms", {}).get("median")
+    carve = status.get("carver", {}).get("carve_ms", {}).get("median")
+    if est is None:
+        return []
+    gap = float(np.median(np.diff(np.asarray(stamps, dtype=np.int64)))) / 1e6 \
+        if len(stamps) > 1 else 0.0
+    line = (f"  per frame: estimate {est:.1f} ms median" +
+            (f", carve {carve:.1f} ms" if carve is not None else "") +
+            (f"; a frame every {gap:.1f} ms" if gap > 0 else ""))
+    if gap > 0 and est > gap:
+        line += " (the estimator is slower than the frames come on this machine: they queue)"
+    return [line]
 
 
 def summarize(out: Path, stamps, gt_angles, gt_joints, timing: dict) -> list:
@@ -332,6 +350,7 @@ def summarize(out: Path, stamps, gt_angles, gt_joints, timing: dict) -> list:
             q = np.percentile(steady, [50, 90, 99])
             lines.append(f"    after the first {WARMUP_SEC:g} s (the carver's lookup tables): "
                          f"median {q[0]:.0f} ms, p90 {q[1]:.0f} ms, p99 {q[2]:.0f} ms")
+    lines += _pace(timing.get("status", {}), stamps)
     est = np.stack([decode_joint_state(js[s][1], f"{out}: {names.JOINT_STATES_TOPIC}")
                     for s in done])
     est_j = {s: decode_points(joints[s][1], f"{out}: {names.JOINTS_TOPIC}", 14)
