@@ -92,6 +92,19 @@ def test_private_localhost_domain_unless_chosen():
     assert demo_environment(dict(chosen)) == chosen
 
 
+def test_pace_line_names_the_node_times_and_an_estimator_behind_the_frames():
+    from voxpose_core.demo import _pace
+
+    stamps = np.arange(10) * 33_333_333  # 30 Hz
+    status = {"estimator": {"predict_ms": {"median": 12.5}}, "carver": {"carve_ms": {"median": 4}}}
+    (line,) = _pace(status, stamps)
+    assert "estimate 12.5 ms" in line and "carve 4.0 ms" in line and "every 33.3 ms" in line
+    assert "slower" not in line
+    status["estimator"]["predict_ms"]["median"] = 40.0
+    assert "slower than the frames come" in _pace(status, stamps)[0]
+    assert _pace({}, stamps) == []  # no status seen: no line
+
+
 def test_demo_end_to_end(bag, tmp_path):
     from rosbags.highlevel import AnyReader
 
