@@ -7,7 +7,7 @@
 # 3DSC and the features shrink with them). Measured on the 1,523 test frames: 8.48 deg overall
 # against the default's 8.23, heading 7.78 against 8.40, MPJPE 71 against 69 mm; voxels -> pose
 # 9.6 ms against the default's 13.1 (bench/bench_estimator.py [--model ...], one run after the
-# other).
+# other). Training: 7 min 05 s wall on 2 cores, 7.0 GB peak.
 width_factors: [0.5, 0.7]
 pose_variance: 0.98
 max_train_frames: 20000
