@@ -154,17 +154,20 @@ def receive_outputs(node, joint_states: list, voxels: list, on_status):
     node.create_subscription(String, "/voxpose/status", on_status, qos.stream_qos(20))
 
 
-def start_pipeline(node, status: dict, rig_file, env: dict, tmp: Path, queue_depth: int,
+def start_pipeline(status: dict, rig_file, env: dict, tmp: Path, queue_depth: int,
                    label: str, extra: dict | None = None, timeout: float = 60.0,
                    carver: dict | None = None, estimator: dict | None = None,
                    cpus: dict | None = None):
     """Start the carver (rig from ``rig_file``) and the estimator (``queue_depth``) with
-    ``extra`` parameters for both (``carver``, ``estimator``: for one only; ``cpus``: node -> CPUs, as
-    :func:`pinning`), and wait until ``node`` sees them matched and their status
-    (``status``, filled by the caller's status callback) says ready. Returns the processes, or
-    None (after stopping them, with a line naming ``label`` and the logs) when they do not come
-    up within ``timeout`` seconds."""
+    ``extra`` parameters for both (``carver``, ``estimator``: for one only; ``cpus``: node ->
+    CPUs, as :func:`pinning`), and wait until their status (``status``, filled by the caller's
+    status callback) says they are ready and linked (:func:`runtime.pipeline_linked`: /voxels
+    to the estimator and the caller's receiver, /joint_states to the receiver). Returns the
+    processes, or None (after stopping them, with a line naming ``label`` and the logs) when
+    they do not come up within ``timeout`` seconds."""
     import time
+
+    from voxpose_ros import runtime
 
     extra = {"summary_period": 0.0, **(extra or {})}
     procs = {
@@ -176,14 +179,8 @@ def start_pipeline(node, status: dict, rig_file, env: dict, tmp: Path, queue_dep
                                 env, tmp, "estimator", (cpus or {}).get("estimator")),
     }
     end = time.monotonic() + timeout
-    def linked():  # the nodes' own ends matched (their status), not only this node's view
-        c, e = status.get("carver", {}), status.get("estimator", {})
-        return (c.get("ready") and e.get("ready")
-                and c.get("subscribers", {}).get("/voxels", 0) >= 2
-                and e.get("subscribers", {}).get("/joint_states", 0) >= 1)
-
-    while not (node.count_publishers("/joint_states") and node.count_subscribers("/voxels") >= 2
-               and linked()):
+    while not (runtime.pipeline_linked(status, voxels_readers=2, joint_state_readers=1)
+               and all(status.get(n, {}).get("ready") for n in ("carver", "estimator"))):
         if time.monotonic() > end or any(p.poll() is not None for p in procs.values()):
             print(f"{label}: the nodes did not come up (logs in {tmp})")
             for p in procs.values():

@@ -96,12 +96,9 @@ def receive(args) -> int:
 
     n.create_subscription(String, "/voxpose/status", on_status, qos.stream_qos(20))
     end = time.monotonic() + 60
-    while not (n.count_publishers("/joint_states") and n.count_publishers("/voxels")
-               and all(status.get(k, {}).get("ready") for k in ("carver", "estimator"))
-               # the nodes' own ends matched (their status), not only this watcher's view
-               and status["carver"].get("subscribers", {}).get("/voxels", 0) >= 2
-               and status["estimator"].get("publishers", {}).get("/voxels", 0) >= 1
-               and status["estimator"].get("subscribers", {}).get("/joint_states", 0) >= 1):
+    # the nodes' own ends matched (their status), not only this receiver's view of the graph
+    while not (runtime.pipeline_linked(status, voxels_readers=2, joint_state_readers=1)
+               and all(status.get(k, {}).get("ready") for k in ("carver", "estimator"))):
         if time.monotonic() > end:
             print(json.dumps({"error": f"the nodes did not come up: status of "
                                        f"{sorted(status)}"}), flush=True)

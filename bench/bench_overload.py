@@ -105,7 +105,7 @@ def bench(args) -> int:
     node, close = node_in_thread("bench_overload")
     receive_outputs(node, joint_states, voxels, on_status)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.stream_qos(20))
-    procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_overload", extra={"status_period": args.status_period})
+    procs = start_pipeline(status, rig_file, env, tmp, args.queue_depth, "bench_overload", extra={"status_period": args.status_period})
     if procs is None:
         close()
         return 1

@@ -44,7 +44,7 @@ def bench(args) -> int:
     node, close = node_in_thread("bench_receiver")
     receive_outputs(node, joint_states, voxels, on_status)
     model = {"model": str(Path(args.model).resolve())} if args.model else {}
-    procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_pipeline_live",
+    procs = start_pipeline(status, rig_file, env, tmp, args.queue_depth, "bench_pipeline_live",
                            carver={"carve_on_arrival": not args.carve_whole},
                            estimator={"threads": args.threads, **model},
                            cpus=pinning(args.pin))

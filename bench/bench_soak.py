@@ -114,7 +114,7 @@ def bench(args) -> int:
 
     node, close = node_in_thread("bench_soak")
     receive_outputs(node, joint_states, voxels, on_status)
-    procs = start_pipeline(node, status, rig_file, env, tmp, args.queue_depth, "bench_soak")
+    procs = start_pipeline(status, rig_file, env, tmp, args.queue_depth, "bench_soak")
     if procs is None:
         close()
         return 1

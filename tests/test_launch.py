@@ -213,3 +213,19 @@ def test_default_launch_file_loads():
     cfg = load_config(REPO / "config" / "launch_default.yaml")
     assert [n.name for n in cfg.nodes] == ["player", "carver", "estimator", "recorder"]
     assert cfg.nodes[0].shutdown_on_exit and cfg.nodes[0].parameters["bag"]
+
+
+def test_pipeline_linked_needs_every_matched_end():
+    """The nodes' status says which of their ends matched; a tool sends frames only when the
+    carver reaches enough /voxels readers, the estimator hears the carver and reaches enough
+    /joint_states readers (a carver still waiting for its rig is linked already)."""
+    from voxpose_ros.runtime import pipeline_linked
+
+    status = {"carver": {"ready": False, "subscribers": {"/voxels": 2}},
+              "estimator": {"publishers": {"/voxels": 1}, "subscribers": {"/joint_states": 2}}}
+    assert pipeline_linked(status, voxels_readers=2, joint_state_readers=2)
+    assert not pipeline_linked(status, voxels_readers=3, joint_state_readers=2)
+    assert not pipeline_linked(status, voxels_readers=2, joint_state_readers=3)
+    status["estimator"]["publishers"]["/voxels"] = 0
+    assert not pipeline_linked(status)
+    assert not pipeline_linked({})

@@ -17,6 +17,7 @@ made (CI containers).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -32,6 +33,7 @@ pytest.importorskip("rclpy")
 
 from voxpose_core import names  # noqa: E402
 from voxpose_core.bag import BagReader  # noqa: E402
+from voxpose_ros import runtime  # noqa: E402
 from test_carver_node import cut_bag  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -110,19 +112,6 @@ def ns_env(tmp_path, peer: str) -> dict:
     return env
 
 
-def linked(graph: dict, status: dict) -> bool:
-    """B's watcher sees the carver, and the nodes' own ends have matched: the carver's /voxels
-    writer both readers (estimator, recorder), the estimator's reader the carver, its
-    /joint_states writer both readers (recorder, watcher). A participant's discovery of another
-    can take a few seconds, and each side finds the other on its own: the watcher's view of the
-    graph says nothing of the carver's."""
-    carver, est = status.get("carver", {}), status.get("estimator", {})
-    return (graph.get("voxels_pubs", 0) >= 1
-            and carver.get("subscribers", {}).get(names.VOXELS_TOPIC, 0) >= 2
-            and est.get("publishers", {}).get(names.VOXELS_TOPIC, 0) >= 1
-            and est.get("subscribers", {}).get(names.JOINT_STATES_TOPIC, 0) >= 2)
-
-
 def tails(tmp_path, lines: int = 15) -> str:
     """The end of every node's log, for a failure's message."""
     out = []
@@ -161,6 +150,10 @@ def test_pipeline_across_namespaces_gives_every_frame_as_a_joint_state(netns, tm
             if stdout is None else open(tmp_path / f"{name}.err", "wb"))
         return procs[name]
 
+    # the nodes' own ends matched (their status): /voxels to the estimator and the recorder,
+    # /joint_states to the recorder and the watcher; the watcher's view of the graph says
+    # nothing of what the carver has found (discovery is per participant, seconds at times)
+    linked = functools.partial(runtime.pipeline_linked, voxels_readers=2, joint_state_readers=2)
     before = veth_bytes(na, da)
     seen = []
     try:
@@ -174,7 +167,7 @@ def test_pipeline_across_namespaces_gives_every_frame_as_a_joint_state(netns, tm
         watcher = start("watcher", "b", None, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         end = time.monotonic() + 60
         graph, status = {}, {}
-        while time.monotonic() < end and not linked(graph, status):
+        while time.monotonic() < end and not linked(status):
             line = watcher.stdout.readline()  # B sees A's carver; the nodes' own ends match
             if not line:
                 break
@@ -183,7 +176,7 @@ def test_pipeline_across_namespaces_gives_every_frame_as_a_joint_state(netns, tm
                 status[said["status"]["node"]] = said["status"]
             elif "js" not in said:
                 graph = said
-        assert linked(graph, status), \
+        assert linked(status), \
             f"the pipeline never linked up: graph {graph}, status {status}\n{tails(tmp_path)}"
         # the player waits for the carver (A) and for the recorder (B) on the ground truth
         player = start("player", "a", "voxpose_ros.player", f"bag:={bag}", "rate:=1.0",

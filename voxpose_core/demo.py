@@ -203,19 +203,12 @@ class _Monitor:
             return want <= self.stamps
 
     def pipeline_ready(self) -> bool:
-        """Estimator and recorder listen on /voxels, the carver publishes it, the recorder and
-        this monitor listen on /joint_states, which the estimator publishes; and the nodes' own
-        ends have matched (their status says so: each participant discovers the others on its
-        own, so this monitor's view of the graph can run seconds ahead of the carver's)."""
-        n = self.node
-        carver, est = self.status.get("carver", {}), self.status.get("estimator", {})
-        return (n.count_publishers(names.VOXELS_TOPIC) >= 1
-                and n.count_subscribers(names.VOXELS_TOPIC) >= 2
-                and n.count_publishers(names.JOINT_STATES_TOPIC) >= 1
-                and n.count_subscribers(names.JOINT_STATES_TOPIC) >= 2
-                and carver.get("subscribers", {}).get(names.VOXELS_TOPIC, 0) >= 2
-                and est.get("publishers", {}).get(names.VOXELS_TOPIC, 0) >= 1
-                and est.get("subscribers", {}).get(names.JOINT_STATES_TOPIC, 0) >= 2)
+        """Carver and estimator up, their own ends matched (:func:`runtime.pipeline_linked`):
+        /voxels reaches the estimator and the recorder, /joint_states the recorder and this
+        monitor."""
+        from voxpose_ros import runtime
+
+        return runtime.pipeline_linked(self.status, voxels_readers=2, joint_state_readers=2)
 
     def pending(self) -> int:
         return sum(int(self.status.get(k, {}).get("pending", 0)) for k in ("carver", "estimator"))

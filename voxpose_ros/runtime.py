@@ -48,6 +48,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 
 import yaml
 
+from voxpose_core import names
 from voxpose_core.errors import VoxposeError
 
 PACKAGE = "voxpose"
@@ -540,6 +541,19 @@ def matched(ends) -> dict:
             else e.get_publisher_count()
         out[e.topic_name] = int(n)
     return out
+
+
+def pipeline_linked(status: dict, voxels_readers: int = 2, joint_state_readers: int = 2) -> bool:
+    """From the nodes' latest status dicts (``{node name: status}``): the carver's and the
+    estimator's own ends have matched: the carver's /voxels writer at least ``voxels_readers``
+    readers, the estimator's reader the carver, its /joint_states writer at least
+    ``joint_state_readers`` readers. What a tool waits for before it sends frames (a carver
+    that waits for the rig on /rig is not ``ready`` yet, but linked)."""
+    carver, est = status.get("carver", {}), status.get("estimator", {})
+    return bool(carver.get("subscribers", {}).get(names.VOXELS_TOPIC, 0) >= voxels_readers
+                and est.get("publishers", {}).get(names.VOXELS_TOPIC, 0) >= 1
+                and est.get("subscribers", {}).get(names.JOINT_STATES_TOPIC, 0)
+                >= joint_state_readers)
 
 
 class ThreadedNode:
