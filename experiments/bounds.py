@@ -12,6 +12,10 @@ Two floors, both independent of features and regression:
 Usage::
 
     .venv/bin/python -m experiments.bounds [--split experiments/split.yaml] [--variance 0.9 0.98]
+        [--mirror]
+
+``--mirror`` also prints the nearest-pose floor with every training pose's mirror image added
+(:func:`mirror_angles`): would left-right mirrored training motion cover the test poses better?
 
 Uses the vendored motion capture at 30 Hz (the dataset's frames, before rendering); prints one
 table per floor, per test trial and frame-weighted per motion type and overall, in the
@@ -32,6 +36,23 @@ from voxpose_core.pose_pca import PosePCA
 
 def _angles(trials, fps):
     return {t: load_motion(mocap_path(t), fps=fps).angles() for t in trials}
+
+
+def mirror_angles(angles: np.ndarray) -> np.ndarray:
+    """The 42 angles of the mirror-image pose (reflected through the body's sagittal plane).
+
+    The joint frames are aligned with the BVH axes at rest, x lateral: a reflection S = diag(-1,
+    1, 1) maps a rotation R to S R S, which keeps the x rotation and negates the y and z ones
+    whatever the Euler order (S R_a R_b R_c S = (S R_a S)(S R_b S)(S R_c S)); left and right
+    joints trade places. Checked by forward kinematics on the canonical template: the mirrored
+    angles' joints are the reflected joints (L and R swapped) to within the template's own
+    asymmetry (3 cm).
+    """
+    J = list(names.JOINT_NAMES)
+    swap = [J.index(j.replace("left", "@").replace("right", "left").replace("@", "right"))
+            for j in J]
+    cols = np.array([3 * k + a for k in swap for a in range(3)])
+    return np.asarray(angles)[:, cols] * np.tile([1.0, -1.0, -1.0], len(J))
 
 
 def nearest_pose(test: np.ndarray, train: np.ndarray, block: int = 64) -> np.ndarray:
@@ -66,6 +87,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--split", default="experiments/split.yaml")
     ap.add_argument("--variance", type=float, nargs="+", default=[0.90, 0.95, 0.98])
+    ap.add_argument("--mirror", action="store_true",
+                    help="also the nearest-pose floor with the mirrored training poses added")
     args = ap.parse_args(argv)
     split = yaml.safe_load(open(args.split))
     fps = float(split.get("fps", 30))
@@ -79,13 +102,16 @@ def main(argv=None) -> int:
                 for t, x in test.items()}
         _table(f"pose PCA floor, {v:.0%} of the variance (M = {p.n_components_}), mean RMS deg",
                rows, types)
-    rows = {}
-    for t, x in test.items():
-        nn = nearest_pose(x, A)
-        est = A[nn].copy()
-        est[:, names.HEADING_INDEX] = x[:, names.HEADING_INDEX]  # heading is not compared
-        rows[t] = (len(x), float(mean_rms_deg(est, x)))
-    _table("nearest training pose floor (heading excluded), mean RMS deg", rows, types)
+    sets = [("", A)] + ([(", mirrored training poses added", np.concatenate(
+        [A, mirror_angles(A)]))] if args.mirror else [])
+    for label, P in sets:
+        rows = {}
+        for t, x in test.items():
+            nn = nearest_pose(x, P)
+            est = P[nn].copy()
+            est[:, names.HEADING_INDEX] = x[:, names.HEADING_INDEX]  # heading is not compared
+            rows[t] = (len(x), float(mean_rms_deg(est, x)))
+        _table(f"nearest training pose floor (heading excluded){label}, mean RMS deg", rows, types)
     return 0
 
 

@@ -119,3 +119,48 @@ def test_obs_cache_keeps_the_turned_descriptors(tmp_path):
         np.testing.assert_allclose(est.predict_angles(g)[0], a, atol=2e-3)
     plain = load_obs(obs_job((bag, carve, 50, {k: desc[k] for k in DESC_FIELDS}, str(tmp_path))))
     assert all(o.turned == () for o in plain["obs"])
+
+
+def test_mirror_angles_reflect_the_skeleton():
+    """experiments.bounds.mirror_angles: forward kinematics of the mirrored angles is the
+    reflection (left and right swapped) of the original's joints, to within the canonical
+    template's own left-right asymmetry, and mirroring twice is the identity."""
+    from experiments.bounds import mirror_angles
+    from voxpose_core.motion import from_angles, load_motion, mocap_path
+    from voxpose_core.names import JOINT_NAMES
+    from voxpose_core.retarget import canonical_template
+
+    A = load_motion(mocap_path("07_01"), fps=30).angles()[:40]
+    root = np.tile([0.3, 0.2, 1.0], (len(A), 1))
+    tpl = canonical_template()
+    P = from_angles(A, root_position=root, skeleton=tpl, height=1.75).joint_positions()
+    root_m = root * [1.0, -1.0, 1.0]  # world y is the body's lateral axis at heading 0
+    Pm = from_angles(mirror_angles(A), root_position=root_m, skeleton=tpl,
+                     height=1.75).joint_positions()
+    J = list(JOINT_NAMES)
+    swap = [J.index(j.replace("left", "@").replace("right", "left").replace("@", "right"))
+            for j in J]
+    reflected = Pm[:, swap] * [1.0, -1.0, 1.0]
+    assert np.abs(reflected - P).max() < 0.04  # m; a wrong sign or axis is off by 0.6 m or more
+    wrong = Pm[:, swap] * [-1.0, 1.0, 1.0]
+    assert np.abs(wrong - P).max() > 0.3
+    np.testing.assert_array_equal(mirror_angles(mirror_angles(A)), A)
+
+
+def test_filter_angles_across_the_wrap():
+    """experiments.smoothing.filter_angles: a heading that turns through +-180 degrees is
+    filtered in time, not torn at the wrap; noise shrinks; the output stays in (-pi, pi]."""
+    from experiments.smoothing import butterworth, ema, filter_angles, gaussian
+
+    t = np.arange(300) / 30.0
+    true = np.angle(np.exp(1j * (1.0 * t)))[:, None]  # a turn of 1 rad/s: wraps twice
+    rng = np.random.default_rng(0)
+    noisy = np.angle(np.exp(1j * (true + rng.normal(0, 0.1, true.shape))))
+
+    def err(a):
+        return float(np.sqrt(np.mean(np.angle(np.exp(1j * (a - true))) ** 2)))
+
+    for fn, gain in ((gaussian(2.0), 0.7), (butterworth(6.0), 0.8), (ema(0.5), 0.9)):  # EMA lags
+        out = filter_angles(noisy, fn)
+        assert np.all(np.abs(out) <= np.pi)
+        assert err(out) < gain * err(noisy)  # a tear at the wrap would add ~pi somewhere
