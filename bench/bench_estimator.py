@@ -21,6 +21,11 @@ paths' outputs are compared on every frame. Last, ``predict`` with the quarter-t
 time. Run with one BLAS thread::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_estimator.py [--frames 300] [--repeat 3]
+        [--idle 0.02]
+
+``--idle S`` adds the idle penalty: ``predict`` timed (wall) right after the previous frame,
+after S seconds asleep (as a live node waits for its next frame) and after S seconds of busy
+waiting, alternated frame by frame.
 """
 
 from __future__ import annotations
@@ -128,6 +133,8 @@ def main(argv=None) -> int:
                          "frame by frame (each path then starts with caches the other filled)")
     ap.add_argument("--baseline", default=None, metavar="REV",
                     help="time the estimator of this git revision as 'old'")
+    ap.add_argument("--idle", type=float, default=0.0, metavar="S",
+                    help="also time predict after S seconds asleep / busy between frames")
     args = ap.parse_args(argv)
     if os.environ.get("OPENBLAS_NUM_THREADS") != "1":
         print("note: OPENBLAS_NUM_THREADS is not 1; the target is one core", file=sys.stderr)
@@ -228,7 +235,36 @@ def main(argv=None) -> int:
         print(f"  turns {turns}, threads {threads}: CPU {np.median(cpu):6.2f}  wall "
               f"{np.median(wall):6.2f}  ({1e3 / np.median(wall):.0f} frames/s)")
         est.set_threads(1)
+    if args.idle > 0:
+        _idle_penalty(PoseEstimator.load(args.model), grids, args.idle)
     return 0
+
+
+def _idle_penalty(est, grids, gap):
+    """``predict`` wall time right after the previous frame, after ``gap`` s asleep (a live
+    node between frames), and after ``gap`` s of busy waiting; the three alternated frame by
+    frame."""
+    def busy(dt):
+        end = time.perf_counter() + dt
+        while time.perf_counter() < end:
+            pass
+
+    waits = {"back to back": None, f"after {1e3 * gap:g} ms asleep": time.sleep,
+             f"after {1e3 * gap:g} ms busy": busy}
+    res = {k: [] for k in waits}
+    for g in grids[:3]:
+        est.predict(g)
+    for rep in range(2):
+        for i, g in enumerate(grids):
+            for k in np.roll(list(waits), i + rep):
+                if waits[k] is not None:
+                    waits[k](gap)
+                w = time.perf_counter()
+                est.predict(g)
+                res[k].append(1e3 * (time.perf_counter() - w))
+    print("\nidle penalty, PoseEstimator.predict(grid) wall ms, median (frames alternated):")
+    for k, v in res.items():
+        print(f"  {k:24s} {np.median(v):6.2f}")
 
 
 if __name__ == "__main__":
