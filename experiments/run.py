@@ -139,7 +139,7 @@ def grids_job(args):
     """Carve a bag as ``pipeline.observe_bag`` does (every complete frame, in order, through one
     AdaptiveCarver) and keep every ``stride``-th frame's grid, packed, with the ground truth.
     ``carve``: divisions, min_views, blank (a camera index whose silhouettes are replaced by
-    empty images: a dead camera)."""
+    empty images: a dead camera; or a list of them)."""
     bag, carve, stride, root = args
     cache = _cache(root)
     key = carve_key(bag, carve, stride)
@@ -157,6 +157,8 @@ def grids_job(args):
     carver = AdaptiveCarver(cams, capture_volume(rig), divisions=carve["divisions"],
                             min_views=carve.get("min_views"))
     blank = carve.get("blank")
+    blank = ([] if blank is None else [int(blank)] if np.ndim(blank) == 0
+             else [int(b) for b in blank])
     rec = {k: [] for k in ("index", "stamp", "angles", "joints", "carve_ms", "shape", "origin",
                            "l", "lo", "hi")}
     packed, n_complete = [], 0
@@ -164,8 +166,8 @@ def grids_job(args):
         if any(c.name not in fr.silhouettes for c in cams):
             continue
         sils = [fr.silhouettes[c.name] for c in cams]
-        if blank is not None:
-            sils[blank] = np.zeros_like(sils[blank])
+        for b in blank:  # dead cameras
+            sils[b] = np.zeros_like(sils[b])
         t0 = time.perf_counter()
         grid = carver.carve(sils)
         ms = 1e3 * (time.perf_counter() - t0)
