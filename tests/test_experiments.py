@@ -164,3 +164,19 @@ def test_filter_angles_across_the_wrap():
         out = filter_angles(noisy, fn)
         assert np.all(np.abs(out) <= np.pi)
         assert err(out) < gain * err(noisy)  # a tear at the wrap would add ~pi somewhere
+
+
+def test_dropout_carves():
+    """experiments.dropout.dropout_carves: k dead cameras per bag (alternating for a range),
+    distinct, inside the rig, carved k-of-n from the rest; seeded; impossible counts refused."""
+    from experiments.dropout import dropout_carves
+
+    c = dropout_carves(40, 6, "1-2", seed=3)
+    assert [len(d["dead"]) for d in c[:4]] == [1, 2, 1, 2]
+    for d in c:
+        assert len(set(d["dead"])) == len(d["dead"]) and all(0 <= k < 6 for k in d["dead"])
+        assert d["min_views"] == 6 - len(d["dead"])
+    assert len({tuple(d["dead"]) for d in c if len(d["dead"]) == 2}) > 5  # varied pairs
+    assert dropout_carves(40, 6, "1-2", seed=3) == c
+    with pytest.raises(ValueError, match="between 1 and 5"):
+        dropout_carves(3, 6, "6", seed=0)
