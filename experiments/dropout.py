@@ -68,20 +68,18 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
 
-    from voxpose_core.dataset import bag_motion_types, plan
+    from voxpose_core.dataset import bag_motion_types
     from voxpose_core.pipeline import PoseEstimator
 
     scale = R.SCALES["full"]
     cache_root = str(ROOT / "build" / "experiments" / "cache")
     split = R.ensure_dataset(ROOT / "experiments" / "split.yaml")
-    train_bags = [str(ROOT / "build/dataset/train" / f"{j['name']}.mcap")
-                  for j in plan(split, "train")]
+    train_bags = [str(b) for b in R.train_bag_paths(split)]
     test_types = bag_motion_types(split, "test")
     test_bags = [str(ROOT / "build/dataset/test" / f"{n}.mcap") for n in test_types]
     default = PoseEstimator.load(R.DEFAULT_MODEL)
     dcfg = asdict(default.config)
-    desc0 = {k: dcfg[k] for k in R.DESC_FIELDS}
-    carve0 = {"divisions": float(dcfg["divisions"]), "min_views": None, "blank": None}
+    desc0, carve0 = R.observation_config(dcfg)
     n_cams = int(split.get("cameras", 6))
     st = scale["train_stride"]
     drops = [dict(carve0, blank=d["dead"], min_views=d["min_views"])
@@ -98,7 +96,10 @@ def main(argv=None) -> int:
                for i, (b, c) in enumerate(zip(train_bags, drops))]
     red = dict(dcfg)
     red.update({"max_descriptors": scale["red_descriptors"], "em_samples": scale["red_em_samples"],
-                "seed": 0, "width_factors": [R.validated_width_factor(dcfg, default.validation_)]})
+                "seed": 0})
+    picked = R.validated_width_factor(dcfg, default.validation_)
+    if picked is not None:  # the bundled model's choice, as experiments.run's reduced models
+        red["width_factors"] = [picked]
     specs = []
     for f in args.frames:
         specs.append({"name": f"base, {f} frames", "config": dict(red, max_train_frames=f),
@@ -110,12 +111,10 @@ def main(argv=None) -> int:
              for s, i in zip(specs, R.pmap(R.model_job, [(s, cache_root) for s in specs],
                                            args.workers))]
 
-    trials = scale["variant_trials"]
     rigs = list(R.RIGS.items())
-    sj = [(dict({"rig": rk, "height": 1.75, "noise": None}, trial=t, frames=fr, seed=R.SEED),
-           cache_root) for _, rk in rigs for t, fr in trials]
-    it = iter(R.pmap(R.synth_job, sj, args.workers))
-    vbags = {name: [next(it) for _ in trials] for name, _ in rigs}
+    bags = R.synth_bags([{"rig": rk, "height": 1.75, "noise": None} for _, rk in rigs],
+                        scale["variant_trials"], cache_root, args.workers)
+    vbags = {name: b for (name, _), b in zip(rigs, bags)}
     evals = [(name, carve0, vbags[name]) for name, _ in rigs]
     evals.append(("camera 0 dead, 5 of 6", dict(carve0, blank=0, min_views=5), vbags["train"]))
     evals.append(("cameras 1 and 4 dead, 4 of 6", dict(carve0, blank=[1, 4], min_views=4),

@@ -398,6 +398,29 @@ def synth_job(args):
     return str(path)
 
 
+def synth_bags(specs, trials, root, workers):
+    """The (cached) variant bags of every synth spec (``rig``, ``height``, ``noise``) for the
+    ``[trial, frames]`` of ``trials``: one list of bag paths per spec, in order."""
+    jobs = [(dict(v, trial=t, frames=fr, seed=SEED), str(root)) for v in specs for t, fr in trials]
+    it = iter(pmap(synth_job, jobs, workers))
+    return [[next(it) for _ in trials] for _ in specs]
+
+
+def observation_config(config: dict):
+    """The descriptor settings and the plain carve (all cameras) that the cache keys of a
+    model configuration's observations use: ``(desc, carve)``."""
+    return ({k: config[k] for k in DESC_FIELDS},
+            {"divisions": float(config["divisions"]), "min_views": None, "blank": None})
+
+
+def train_bag_paths(split, originals: bool = False):
+    """The training bags of the split in build/dataset/train (``originals``: no turned copies)."""
+    from voxpose_core.dataset import plan
+
+    jobs = [j for j in plan(split, "train") if not originals or j["yaw"] == 0.0]
+    return [ROOT / "build/dataset/train" / f"{j['name']}.mcap" for j in jobs]
+
+
 # ---- the Agarwal-Triggs peer
 def at_points_job(args):
     """One camera's contour points of a bag (cached): agarwal_triggs.read_bag."""
@@ -533,22 +556,18 @@ def run(args):
     R = {"mode": "quick" if args.quick else "full", "scale": scale, "seed": SEED, "note": args.note,
          "machine": machine_info(), "command": " ".join(["python -m experiments.run"] + sys.argv[1:])}
 
-    from voxpose_core.dataset import bag_motion_types, plan
+    from voxpose_core.dataset import bag_motion_types
     from voxpose_core.pipeline import EstimatorConfig, PoseEstimator
 
     with T("dataset check"):
         split = ensure_dataset(ROOT / "experiments" / "split.yaml")
     test_types = bag_motion_types(split, "test")
     test_bags = [ROOT / "build/dataset/test" / f"{n}.mcap" for n in test_types]
-    train_jobs = plan(split, "train")
-    if scale["train_bags"] == "originals":
-        train_jobs = [j for j in train_jobs if j["yaw"] == 0.0]
-    train_bags = [ROOT / "build/dataset/train" / f"{j['name']}.mcap" for j in train_jobs]
+    train_bags = train_bag_paths(split, originals=scale["train_bags"] == "originals")
 
     default = PoseEstimator.load(DEFAULT_MODEL)
     dcfg = asdict(default.config)
-    desc0 = {k: dcfg[k] for k in DESC_FIELDS}
-    carve0 = {"divisions": float(dcfg["divisions"]), "min_views": None, "blank": None}
+    desc0, carve0 = observation_config(dcfg)
     R["default_model"] = {"path": str(DEFAULT_MODEL.relative_to(ROOT)), "config": dcfg,
                           "n_relevance": int(default.regressor_.n_relevance_),
                           "n_train": int(default.n_train_),
@@ -695,13 +714,8 @@ def run(args):
                                                             "noise": spec}))
     trials = scale["variant_trials"]
     with T("E synthesize variant bags"):
-        sj = [(dict(v, trial=t, frames=fr, seed=SEED), str(cache_root))
-              for _, _, v in variants for t, fr in trials]
-        bag_paths = pmap(synth_job, sj, W)
-    vbags = {}
-    it = iter(bag_paths)
-    for g, lab, _ in variants:
-        vbags[(g, lab)] = [next(it) for _ in trials]
+        bags = synth_bags([v for _, _, v in variants], trials, cache_root, W)
+    vbags = {(g, lab): b for (g, lab, _), b in zip(variants, bags)}
     base_bags = vbags[("rig", "train")]
     carve_vars = [("carve", "train rig (6 of 6)", carve0, desc0)]
     carve_vars.append(("carve", "camera 0 dead, k-of-n 5 of 6",

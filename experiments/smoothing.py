@@ -84,9 +84,7 @@ def main(argv=None) -> int:
     from voxpose_core.pipeline import PoseEstimator
 
     est = PoseEstimator.load(args.model)
-    cfg = asdict(est.config)
-    desc = {k: cfg[k] for k in R.DESC_FIELDS}
-    carve = {"divisions": float(cfg["divisions"]), "min_views": None, "blank": None}
+    desc, carve = R.observation_config(asdict(est.config))
     split = R.ensure_dataset(ROOT / "experiments" / "split.yaml")
     types = bag_motion_types(split, "test")
     cache_root = str(ROOT / "build" / "experiments" / "cache")
