@@ -236,7 +236,7 @@ def main(argv=None) -> int:
               f"{np.median(wall):6.2f}  ({1e3 / np.median(wall):.0f} frames/s)")
         est.set_threads(1)
     if args.idle > 0:
-        _idle_penalty(PoseEstimator.load(args.model), grids, args.idle)
+        _idle_penalty(new, grids, args.idle)  # the default paths, turns 1, threads 1
     return 0
 
 
