@@ -91,7 +91,7 @@ def bench(args) -> int:
     if len(steady):
         print(f"  after {args.warmup:g} s of warm-up: median {np.median(steady):.0f} ms, p99 "
               f"{np.percentile(steady, 99):.0f} ms")
-    print(f"  estimator status (threads {args.threads}): estimate {e.get('predict_ms')} ms, capture -> publish "
+    print(f"  estimator status (threads {args.threads}): estimate {e.get('predict_ms')} ms (thread CPU {e.get('predict_cpu_ms')}), capture -> publish "
           f"{e.get('latency_ms')} ms, capture -> grid received {e.get('arrival_ms')} ms")
     print(f"  carver status (carve_on_arrival {not args.carve_whole}): carve {c.get('carve_ms')} "
           f"ms, of which left when the frame completed {c.get('finish_ms')} ms, capture -> publish "

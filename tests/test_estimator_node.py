@@ -234,6 +234,9 @@ def test_overload_keeps_the_newest_and_counts_skipped(grids, offline, probe, tmp
     assert s["published"] == len(js) and s["bad"] == 0
     assert s["published"] + s["skipped"] == s["received"] <= len(grids)
     assert s["skipped"] >= 1 and len(js) < len(grids)
+    # the estimating thread's CPU time of a frame: positive, and never more than its wall time
+    cpu, wall = s["predict_cpu_ms"], s["predict_ms"]
+    assert 0 < cpu["median"] <= wall["median"] * 1.01 + 0.05, (cpu, wall)
     for m in js:
         np.testing.assert_allclose(m.position, offline[stamp_of(m)][0], rtol=0, atol=1e-6)
 

@@ -29,7 +29,8 @@ non-positive ``voxel_size``, an empty grid) is logged naming the topic and the f
 code 2 (``runtime.run_node``).
 
 Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (counts,
-estimate time, capture-to-publish latency of live stamps, ``publishers``: ``{"/voxels":
+estimate time (``predict_ms`` wall, ``predict_cpu_ms`` the estimating thread's CPU time of the
+same: equal when the thread is never kept waiting), capture-to-publish latency of live stamps, ``publishers``: ``{"/voxels":
 matched publishers}``, ``subscribers``: output topic -> matched subscriptions), like the
 carver's, and the same with the model in use as ``diagnostic_msgs/msg/DiagnosticArray`` on
 ``/diagnostics``; every ``summary_period`` and at shutdown one log line.
@@ -139,6 +140,7 @@ class Estimator(Node):
         self._busy = False
         self._stop = False
         self._predict_ms, self._latency_ms, self._arrival_ms = _Window(), _Window(), _Window()
+        self._predict_cpu_ms = _Window()  # the estimating thread's CPU time of the same
         self._started = time.monotonic()
         self._last_bad = ("", -1e9)
         t0 = time.perf_counter()
@@ -200,9 +202,9 @@ class Estimator(Node):
             if grid.count == 0:
                 raise convert.ConversionError(f"{topic}: field 'occupancy' has no occupied "
                                               f"voxel (occupied_count 0): nothing was carved")
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             angles, root, scale = self._est.predict_angles(grid)
-            took = time.perf_counter() - t0
+            took, cpu = time.perf_counter() - t0, time.thread_time() - c0
         except Exception as e:  # ConversionError names topic and field; anything else too
             self.bad += 1
             text = str(e) if isinstance(e, convert.ConversionError) else (
@@ -212,11 +214,13 @@ class Estimator(Node):
         # the angles go out first; the joints (FK) follow
         self._joint_states.publish(convert.joint_state_msg(angles, stamp))
         latency = (time.time_ns() - stamp) / 1e6
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         joints = self._est.joint_positions(angles, root, scale)[0]
+        cpu += time.thread_time() - c1
         self._joints.publish(convert.pose_array_msg(joints, stamp))
         self.published += 1
         self._predict_ms.add((took + time.perf_counter() - t1) * 1e3)
+        self._predict_cpu_ms.add(cpu * 1e3)
         if 0 <= latency < 60e3:  # live stamps only (a replayed bag's are long past)
             self._latency_ms.add(latency)
 
@@ -236,6 +240,7 @@ class Estimator(Node):
                 "model": self.model_path, "ready": self.ready, "received": self.received,
                 "published": self.published, "skipped": self.skipped, "bad": self.bad,
                 "pending": pending, "predict_ms": self._predict_ms.summary(),
+                "predict_cpu_ms": self._predict_cpu_ms.summary(),
                 "latency_ms": self._latency_ms.summary(),
                 "arrival_ms": self._arrival_ms.summary(),
                 # matched ends (resolved topic names): writers it hears, readers it reaches
