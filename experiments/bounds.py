@@ -7,12 +7,17 @@ Two floors, both independent of features and regression:
 - the nearest-training-pose floor: for each test frame the training frame whose 42 angles are
   closest (heading excluded, since the turned copies cover it) -- what an example-based method
   with a perfect feature space makes; it shows which test trials hold poses that the training
-  trials never show.
+  trials never show;
+- with ``--interpolate K``, the local interpolation floor: for each test frame the best convex
+  combination of its K nearest training poses (weights >= 0 summing to 1, chosen knowing the
+  true pose, least squares over the wrapped angle differences, heading excluded). A regressor
+  need not return a training pose: a kernel regressor blends neighbouring examples, so this is
+  the floor of an example-based method that blends its K nearest examples perfectly.
 
 Usage::
 
     .venv/bin/python -m experiments.bounds [--split experiments/split.yaml] [--variance 0.9 0.98]
-        [--mirror]
+        [--mirror] [--interpolate 5 10 20]
 
 ``--mirror`` also prints the nearest-pose floor with every training pose's mirror image added
 (:func:`mirror_angles`): would left-right mirrored training motion cover the test poses better?
@@ -68,6 +73,29 @@ def nearest_pose(test: np.ndarray, train: np.ndarray, block: int = 64) -> np.nda
     return out
 
 
+def convex_fit(test: np.ndarray, train: np.ndarray, k: int) -> np.ndarray:
+    """For each test row, the convex combination of its ``k`` nearest training rows (by
+    :func:`nearest_pose`'s distance) closest in least squares to it, heading column excluded
+    (returned as the test row's own). Angles are blended as offsets wrapped to (-pi, pi] from
+    the test row, so a neighbour across the +-pi seam blends the short way round."""
+    from scipy.optimize import nnls
+
+    mask = np.ones(test.shape[1], bool)
+    mask[names.HEADING_INDEX] = False
+    a, b = test[:, mask], train[:, mask]
+    out = test.copy()
+    for s in range(0, len(a), 64):
+        d = np.abs(np.angle(np.exp(1j * (a[s:s + 64, None, :] - b[None])))).mean(axis=-1)
+        nn = np.argpartition(d, min(k, len(b)) - 1, axis=1)[:, :k]
+        off = np.angle(np.exp(1j * (b[nn] - a[s:s + 64, None, :])))  # (n, k, 41), wrapped
+        for i, D in enumerate(off):  # one k-variable NNLS per test frame (not a hot path)
+            lam = 1e4 * max(1.0, np.linalg.norm(D))  # weight of the sum-to-one row
+            w, _ = nnls(np.vstack([D.T, lam * np.ones((1, len(D)))]),
+                        np.concatenate([np.zeros(D.shape[1]), [lam]]))
+            out[s + i, mask] = a[s + i] + (w / w.sum()) @ D
+    return out
+
+
 def _table(title, per_trial, types):
     print(f"\n{title}")
     by = {}
@@ -89,6 +117,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variance", type=float, nargs="+", default=[0.90, 0.95, 0.98])
     ap.add_argument("--mirror", action="store_true",
                     help="also the nearest-pose floor with the mirrored training poses added")
+    ap.add_argument("--interpolate", type=int, nargs="*", default=[], metavar="K",
+                    help="also the floor of the best convex blend of the K nearest training poses")
     args = ap.parse_args(argv)
     split = yaml.safe_load(open(args.split))
     fps = float(split.get("fps", 30))
@@ -112,6 +142,10 @@ def main(argv=None) -> int:
             est[:, names.HEADING_INDEX] = x[:, names.HEADING_INDEX]  # heading is not compared
             rows[t] = (len(x), float(mean_rms_deg(est, x)))
         _table(f"nearest training pose floor (heading excluded){label}, mean RMS deg", rows, types)
+    for k in args.interpolate:
+        rows = {t: (len(x), float(mean_rms_deg(convex_fit(x, A, k), x))) for t, x in test.items()}
+        _table(f"best convex blend of the {k} nearest training poses (heading excluded), "
+               f"mean RMS deg", rows, types)
     return 0
 
 

@@ -147,6 +147,37 @@ def test_mirror_angles_reflect_the_skeleton():
     np.testing.assert_array_equal(mirror_angles(mirror_angles(A)), A)
 
 
+def test_convex_fit_blends_the_nearest_poses():
+    """experiments.bounds.convex_fit: with K = 1 it is the nearest training pose; a test pose
+    halfway between two training poses (one of them across the +-pi seam) is recovered exactly
+    with K = 2 though neither alone is close; more neighbours never fit worse; the heading is
+    left as the test pose's own."""
+    from experiments.bounds import convex_fit, nearest_pose
+    from voxpose_core.names import HEADING_INDEX
+
+    rng = np.random.default_rng(3)
+    train = rng.uniform(-np.pi, np.pi, (200, 42))
+    a, b = train[10].copy(), train[11].copy()
+    a[5], b[5] = np.pi - 0.1, -np.pi + 0.1  # the midpoint is pi, the short way round
+    train[10], train[11] = a, b
+    mid = np.angle(np.exp(1j * (a + 0.5 * np.angle(np.exp(1j * (b - a))))))
+    test = np.vstack([mid, rng.uniform(-np.pi, np.pi, (30, 42))])
+    test[:, HEADING_INDEX] = 0.25
+    one = convex_fit(test, train, 1)
+    nn = nearest_pose(test, train)
+    keep = np.arange(42) != HEADING_INDEX
+    # (row 0 is equally near two training poses: either is its nearest)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (one[1:, keep] - train[nn[1:]][:, keep]))),
+                               0, atol=1e-6)
+    two = convex_fit(test[:1], train, 2)
+    assert abs(np.angle(np.exp(1j * (two[0, 5] - np.pi)))) < 1e-6
+    np.testing.assert_allclose(np.angle(np.exp(1j * (two[0, keep] - mid[keep]))), 0, atol=1e-5)
+    assert mean_rms_deg(one[:1], test[:1]) > 10  # neither neighbour alone is close
+    errs = [mean_rms_deg(convex_fit(test, train, k), test) for k in (1, 3, 10)]
+    assert errs[0] >= errs[1] >= errs[2]
+    assert np.all(convex_fit(test, train, 3)[:, HEADING_INDEX] == 0.25)
+
+
 def test_filter_angles_across_the_wrap():
     """experiments.smoothing.filter_angles: a heading that turns through +-180 degrees is
     filtered in time, not torn at the wrap; noise shrinks; the output stays in (-pi, pi]."""
