@@ -332,3 +332,23 @@ def test_moments_need_mppca_features():
         EstimatorConfig.from_dict({"features": "kmeans", "moments": 1.0})
     with pytest.raises(VoxposeError, match="moments and moment_components must be >= 0"):
         EstimatorConfig.from_dict({"moments": -1.0})
+
+
+def test_stacking_for_training_holds_the_descriptors_once():
+    """pipeline._stack(release=True), as fit uses it: the same array as a concatenation, and
+    every frame's descriptors become a view of it (same values), so the training set's
+    descriptors are not held twice."""
+    from voxpose_core.pipeline import FrameObservation, _stack
+
+    rng = np.random.default_rng(0)
+    obs = [FrameObservation(rng.random((int(n), 7)), np.zeros(3), 1.75)
+           for n in rng.integers(1, 9, 30)]
+    copies = [o.descriptors.copy() for o in obs]
+    ref, ref_idx = _stack(obs)
+    desc, idx = _stack(obs, release=True)
+    np.testing.assert_array_equal(desc, ref)
+    np.testing.assert_array_equal(idx, ref_idx)
+    for o, c, k in zip(obs, copies, range(len(obs))):
+        assert np.shares_memory(o.descriptors, desc)
+        np.testing.assert_array_equal(o.descriptors, c)
+        np.testing.assert_array_equal(desc[idx == k], c)

@@ -374,6 +374,9 @@ class PoseEstimator:
         true_heights : ndarray (N,), optional, the subjects' real heights (for height_ratio_)
         groups : ndarray (N,), optional, trial of each frame: the width is validated on
             held-out trials, never on neighbouring frames of a training trial.
+
+        Each observation's ``descriptors`` is re-pointed at its rows of one stacked array (same
+        values), so that the training set's descriptors are held in memory once.
         """
         from .mvrvm import median_distance
         from .pose_pca import PosePCA
@@ -382,7 +385,7 @@ class PoseEstimator:
         angles = np.asarray(angles, dtype=np.float64)
         N = len(observations)
         t0 = time.perf_counter()
-        desc, idx = _stack(observations)
+        desc, idx = _stack(observations, release=True)  # the caller's frames now share it
         keep = _cap(np.arange(len(desc)), c.max_descriptors, rng=None)
         log(f"  features: {c.features} K={c.n_components} on {len(keep)} of {len(desc)} "
             f"descriptors of {N} frames")
@@ -709,9 +712,25 @@ def model_read_error(path, exc: Exception) -> ModelError:
     return ModelError(f"{path}: invalid model ({type(exc).__name__}: {exc})")
 
 
-def _stack(observations):
-    desc = np.concatenate([o.descriptors for o in observations])
-    idx = np.repeat(np.arange(len(observations)), [len(o.descriptors) for o in observations])
+def _stack(observations, release: bool = False):
+    """All descriptors of the frames in one array, and the frame of each row.
+
+    ``release``: re-point every observation's ``descriptors`` at its rows of the stacked array
+    (the same values) as soon as they are copied, so that each frame's own array can be freed
+    and a training set is held once, not twice (24,952 frames: ~8 GB of float64 descriptors).
+    """
+    counts = [len(o.descriptors) for o in observations]
+    idx = np.repeat(np.arange(len(observations)), counts)
+    if not release or not observations:
+        return np.concatenate([o.descriptors for o in observations]), idx
+    d = observations[0].descriptors.shape[1]
+    desc = np.empty((sum(counts), d),
+                    dtype=np.result_type(*{o.descriptors.dtype for o in observations}))
+    a = 0
+    for o, k in zip(observations, counts):  # per frame, a block copy each
+        desc[a:a + k] = o.descriptors
+        o.descriptors = desc[a:a + k]
+        a += k
     return desc, idx
 
 
