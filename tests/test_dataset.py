@@ -24,12 +24,15 @@ def test_project_split_is_by_trial_and_names_vendored_trials():
     assert {"walk", "run", "jump"} <= set(s["train"]) and "turn" in s["test"]
 
 
-def test_turned_copies_are_distinct_and_spread():
+@pytest.mark.parametrize("copies", [None, 7])  # the split's 3; the default model's 7
+def test_turned_copies_are_distinct_and_spread(copies):
     s = load_split(SPLIT)
-    jobs = plan(s, "train")
+    jobs = plan(s, "train", yaw_copies=copies)
     names = [j["name"] for j in jobs]
     assert len(names) == len(set(names))
-    n = int(s["yaw_copies"])
+    n = int(s["yaw_copies"]) if copies is None else copies
+    # the override is the split with another yaw_copies, nothing else
+    assert jobs == plan({**s, "yaw_copies": n}, "train")
     for trial in {j["trial"] for j in jobs}:
         yaws = sorted(j["yaw"] for j in jobs if j["trial"] == trial)
         assert len(yaws) == n + 1

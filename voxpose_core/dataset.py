@@ -2,7 +2,9 @@
 
 ``python -m voxpose_core.dataset --split experiments/split.yaml --out build/dataset`` renders
 one contract bag per trial (and per turned copy) with `voxpose synth`, in parallel, skipping
-bags that already exist with the same parameters.
+bags that already exist with the same parameters. ``--yaw-copies N`` renders N turned copies
+of every training trial instead of the split's ``yaw_copies`` (the bundled default model is
+trained on 7: ``make model``; the split's 3 serve the experiments and the other bundled models).
 """
 
 from __future__ import annotations
@@ -48,8 +50,9 @@ def load_split(path) -> dict:
     return data
 
 
-def plan(split: dict, side: str):
-    """The bags of one side: list of dicts (trial, motion type, height, yaw, name)."""
+def plan(split: dict, side: str, yaw_copies: int | None = None):
+    """The bags of one side: list of dicts (trial, motion type, height, yaw, name);
+    ``yaw_copies`` overrides the split's number of turned copies of each training trial."""
     rng = np.random.default_rng(int(split.get("seed", 0)))
     jobs = []
     for mtype, trials in split[side].items():
@@ -60,7 +63,7 @@ def plan(split: dict, side: str):
                 height = float(np.round(rng.uniform(lo, hi), 3))
                 # Copies turned by evenly spread angles (the original at 0), each jittered by
                 # up to a quarter step: every heading sector is covered, no two coincide.
-                n = int(split.get("yaw_copies", 0))
+                n = int(split.get("yaw_copies", 0) if yaw_copies is None else yaw_copies)
                 step = 360.0 / (n + 1)
                 yaws = [0.0] + [float(np.round((k * step + rng.uniform(-step, step) / 4 + 180)
                                                % 360 - 180, 1)) for k in range(1, n + 1)]
@@ -90,15 +93,16 @@ def _render(job_and_dir):
     return str(out), f"{s['frames']} frames"
 
 
-def build(split_path, out_dir, sides=("train", "test"), workers=None):
-    """Render the bags of a split. Returns {side: [bag paths]}."""
+def build(split_path, out_dir, sides=("train", "test"), workers=None, yaw_copies=None):
+    """Render the bags of a split (``yaw_copies``: as :func:`plan`). Returns {side: [bag
+    paths]}."""
     split = load_split(split_path)
     workers = workers or min(2, os.cpu_count() or 1)
     result = {}
     for side in sides:
         d = Path(out_dir) / side
         d.mkdir(parents=True, exist_ok=True)
-        jobs = plan(split, side)
+        jobs = plan(split, side, yaw_copies)
         wanted = {f"{j['name']}.mcap" for j in jobs}
         for stale in d.glob("*.mcap"):  # bags of an older split would leak into *.mcap globs
             if stale.name not in wanted:
@@ -124,10 +128,14 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="build/dataset")
     p.add_argument("--side", choices=("train", "test", "both"), default="both")
     p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--yaw-copies", type=int, default=None, metavar="N",
+                   help="turned copies of every training trial (default: the split's yaw_copies)")
     a = p.parse_args(argv)
+    if a.yaw_copies is not None and a.yaw_copies < 0:
+        p.error(f"--yaw-copies must be >= 0, got {a.yaw_copies}")
     sides = ("train", "test") if a.side == "both" else (a.side,)
     try:
-        build(a.split, a.out, sides, a.workers)
+        build(a.split, a.out, sides, a.workers, a.yaw_copies)
     except VoxposeError as exc:
         print(f"dataset: {exc}", file=sys.stderr)
         return 2
