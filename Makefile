@@ -27,9 +27,12 @@ bench: $(STAMP)
 dataset: $(STAMP)
 	$(VENV)/bin/python -m voxpose_core.dataset --split experiments/split.yaml --out build/dataset
 
-# Re-create the bundled default model from the vendored motion capture.
-model: dataset
-	$(VENV)/bin/voxpose train --bag build/dataset/train/*.mcap \
+# Re-create the bundled default model from the vendored motion capture: the split's training
+# trials, each also turned 7 times (208 bags; the split's own 3 copies are build/dataset).
+model: $(STAMP)
+	$(VENV)/bin/python -m voxpose_core.dataset --split experiments/split.yaml --side train \
+	  --yaw-copies 7 --out build/dataset_model
+	$(VENV)/bin/voxpose train --bag build/dataset_model/train/*.mcap \
 	  --config experiments/default_model.yaml --out voxpose_core/data/models/default.npz
 
 # Every table and figure of docs/EXPERIMENTS.md (<= 60 min; cached in build/experiments/cache).

@@ -1,4 +1,11 @@
-# The bundled default model: `make model` (experiments/split.yaml, 104 training bags).
+# The bundled default model: `make model` (experiments/split.yaml's 26 training trials, each also
+# rendered turned about the vertical 7 times -- `python -m voxpose_core.dataset --yaw-copies 7`,
+# 208 bags, 24,952 frames -- where the split's own yaw_copies is 3: 104 bags, 12,476 frames).
+# Why 7 (seventh session): with 3 copies the training headings crowd around four directions (as
+# few as 21 frames in a 10-degree sector against 1,561 in another), and the turning walk's frames
+# at sparsely covered headings erred 13.5 against 10.3 deg; with 7 every sector has >= 123. Test
+# 8.23 -> 7.85 deg, heading 8.40 -> 6.96, turn 10.85 -> 9.29, jump 6.18 -> 5.78, but walk 7.97 ->
+# 8.40, run 4.01 -> 4.30 (docs/RESULTS.md).
 # Paper defaults for everything else (pipeline.EstimatorConfig): K = 200, R_max = h/3,
 # 4 x 5 x 10 bins -- except the pose variance (eq. 1): 90 % keeps M = 13 components, whose
 # reconstruction alone costs 5.32 deg mean RMS on the test trials (`python -m experiments.bounds`),
@@ -7,12 +14,13 @@
 # distance between feature vectors; the best is chosen on held-out training trials.
 width_factors: [0.5, 0.7]
 pose_variance: 0.98
-# The regressor on every training frame (12,476) instead of 3,000 evenly spaced: the MVRVM stops
-# when no step would gain 1e-5 of the log-likelihood gained so far and considers 4,000 evenly
-# spaced frames as basis centres (all frames enter the likelihood; 4,500 before the moments).
-max_train_frames: 20000
+# The regressor on every training frame (24,952) instead of 3,000 evenly spaced: the MVRVM stops
+# when no step would gain 1e-5 of the log-likelihood gained so far and considers 6,000 evenly
+# spaced frames as basis centres (all frames enter the likelihood; 4,000 with 3 turned copies,
+# 4,500 before the moments). With 7 copies, 20,000 frames and 4,000 centres: 7.96 deg.
+max_train_frames: 25000
 mvrvm_rtol: 1.0e-5
-mvrvm_max_candidates: 4000
+mvrvm_max_candidates: 6000
 # The MPPCA latent moments beside eq. 5 (pipeline.MomentMap): for each component the mean over a
 # frame's descriptors of p(k | t) V_k^T (t - mu_k), 2,000 numbers, reduced by PCA to 400 and
 # weighted like the responsibilities. Chosen in an exploratory kernel-ridge comparison on the

@@ -163,8 +163,8 @@ def write_report(R, md_path, fig_dir):
     m = R["machine"]
     w(f"This run: `{R['command']}`, wall time **{R['wall_seconds'] / 60:.1f} min**, git `{m['git']}`. "
       f"Machine: {m['cpu']}, nproc {m['nproc']}, {m['memory']} RAM, Python {m['python']}, numpy {m['numpy']}; "
-      f"load average at start {m['load_start'][0]:.1f}, at end {m['load_end'][0]:.1f} (shared: other "
-      f"engineers were training models). Seeds: split {2006} (experiments/split.yaml), synthesized variants "
+      f"load average at start {m['load_start'][0]:.1f}, at end {m['load_end'][0]:.1f} (1-minute; "
+      f"this run's own work counts in it, the machine may be shared). Seeds: split {2006} (experiments/split.yaml), synthesized variants "
       f"and noise {R['seed']}, every estimator `seed=0`. Cache (build/experiments/cache/, keyed by config, "
       "input bag size/mtime and the computing modules' source)"
       + (": this run created " + ", ".join(f"{R['cache']['created'].get(k, 0)} of {n} {k}"
@@ -192,7 +192,7 @@ def write_report(R, md_path, fig_dir):
     nm = R["reduced_models"]
     w(f"- **Full scale**: the bundled model `{dm['path']}` as it was at git `{m['git']}` (pose PCA at "
       f"{dm['config']['pose_variance']:.0%} of the variance, M = {dm['pose_components']}; "
-      f"`make model`: 104 training bags, 12,476 frames, "
+      f"`make model`: the 26 training trials each also turned 7 times, 208 bags, 24,952 frames, "
       f"MPPCA K=200 on 350,000 descriptors, MVRVM on {dm['n_train']} frames, width validated) evaluated on "
       "**every frame of all 11 test bags** (1,523 frames): Table 2, Table 1's first row, and every "
       "test-time variant (camera set-ups, subjects, noise, dead camera, resolution, basis voxels), "
@@ -357,8 +357,8 @@ def write_report(R, md_path, fig_dir):
     w(f"| **total** | **{tot:.2f}** ({1e3 / tot:.0f} frames/s) |")
     w("")
     w("Training time per stage: the bundled model (full scale, `make model`): docs/RESULTS.md (measured "
-      "when it was trained: 465 s wall, of which carving + describing 12,476 frames 112 s, MPPCA and the "
-      "moments 135 s, pose PCA + MVRVM with the width search 216 s). The reduced models of this run: see "
+      "when it was trained: 1,209 s wall, of which carving + describing 24,952 frames 285 s, MPPCA and the "
+      "moments 220 s, pose PCA + MVRVM with the width search 703 s). The reduced models of this run: see "
       "Table 1's training cost line. MVRVM fit time against training-set size (reduced MPPCA features, "
       "fixed width):")
     w("")

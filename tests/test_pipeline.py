@@ -265,6 +265,18 @@ def test_regressor_options_reach_the_mvrvm(bags):
     assert cfg2.mvrvm_rtol == 1e-5 and cfg2.mvrvm_max_candidates == 30
 
 
+def test_bundled_default_was_trained_as_documented():
+    """The bundled default carries experiments/default_model.yaml's settings (what `make model`
+    trains it with), trained on the 24,952 frames of the 26 training trials each also turned
+    7 times (docs/RESULTS.md)."""
+    from voxpose_core.pipeline import load_config_file
+
+    est = PoseEstimator.load()
+    repo = Path(__file__).resolve().parents[1]
+    assert est.config == load_config_file(repo / "experiments" / "default_model.yaml")
+    assert est.n_train_ == 24952
+
+
 @pytest.mark.parametrize("name", ["kmeans", "fast"])
 def test_bundled_alternative_models_load_and_estimate(bags, name):
     """The other bundled models (docs/RESULTS.md) are valid model files: k-means features, and
