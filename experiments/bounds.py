@@ -1,6 +1,7 @@
-"""Lower bounds on the error of any regressor trained on the split, from the ground truth alone.
+"""Floors on the error of estimators trained on the split, from the ground truth alone.
 
-Two floors, both independent of features and regression:
+Floors independent of features and regression (the pose PCA's binds every model that decodes
+through it; the others bind example-based estimators, a regressor may extrapolate past them):
 
 - the pose PCA floor: the error of reconstructing each test pose from its first M principal
   components (eq. 1) -- what a perfect regressor to the PCA codes still makes;
