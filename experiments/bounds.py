@@ -61,39 +61,49 @@ def mirror_angles(angles: np.ndarray) -> np.ndarray:
     return np.asarray(angles)[:, cols] * np.tile([1.0, -1.0, -1.0], len(J))
 
 
-def nearest_pose(test: np.ndarray, train: np.ndarray, block: int = 64) -> np.ndarray:
-    """For each test row the training row with the least mean wrapped angle difference
-    (heading column ignored). Vectorized over blocks of test rows."""
-    mask = np.ones(test.shape[1], bool)
+def _pose_columns(n: int) -> np.ndarray:
+    """The angle columns the floors compare: all but the heading."""
+    mask = np.ones(n, bool)
     mask[names.HEADING_INDEX] = False
+    return mask
+
+
+def nearest_poses(test: np.ndarray, train: np.ndarray, k: int = 1,
+                  block: int = 64) -> np.ndarray:
+    """For each test row the ``k`` training rows with the least mean wrapped angle difference
+    (heading column ignored), as (len(test), k) indices (k = 1: the nearest; more: in no
+    particular order). Vectorized over blocks of test rows."""
+    mask = _pose_columns(test.shape[1])
     a, b = test[:, mask], train[:, mask]
-    out = np.empty(len(test), dtype=np.int64)
+    out = np.empty((len(test), k), dtype=np.int64)
     for s in range(0, len(a), block):
-        d = np.abs(np.angle(np.exp(1j * (a[s:s + block, None, :] - b[None]))))
-        out[s:s + block] = d.mean(axis=-1).argmin(axis=1)
+        d = np.abs(np.angle(np.exp(1j * (a[s:s + block, None, :] - b[None])))).mean(axis=-1)
+        out[s:s + block] = (d.argmin(axis=1)[:, None] if k == 1
+                            else np.argpartition(d, min(k, len(b)) - 1, axis=1)[:, :k])
     return out
 
 
+def nearest_pose(test: np.ndarray, train: np.ndarray, block: int = 64) -> np.ndarray:
+    """For each test row the index of the nearest training row (:func:`nearest_poses`)."""
+    return nearest_poses(test, train, 1, block)[:, 0]
+
+
 def convex_fit(test: np.ndarray, train: np.ndarray, k: int) -> np.ndarray:
-    """For each test row, the convex combination of its ``k`` nearest training rows (by
-    :func:`nearest_pose`'s distance) closest in least squares to it, heading column excluded
-    (returned as the test row's own). Angles are blended as offsets wrapped to (-pi, pi] from
-    the test row, so a neighbour across the +-pi seam blends the short way round."""
+    """For each test row, the convex combination of its ``k`` nearest training rows
+    (:func:`nearest_poses`) closest in least squares to it, heading column excluded (returned
+    as the test row's own). Angles are blended as offsets wrapped to (-pi, pi] from the test
+    row, so a neighbour across the +-pi seam blends the short way round."""
     from scipy.optimize import nnls
 
-    mask = np.ones(test.shape[1], bool)
-    mask[names.HEADING_INDEX] = False
+    mask = _pose_columns(test.shape[1])
     a, b = test[:, mask], train[:, mask]
+    off = np.angle(np.exp(1j * (b[nearest_poses(test, train, k)] - a[:, None, :])))  # wrapped
     out = test.copy()
-    for s in range(0, len(a), 64):
-        d = np.abs(np.angle(np.exp(1j * (a[s:s + 64, None, :] - b[None])))).mean(axis=-1)
-        nn = np.argpartition(d, min(k, len(b)) - 1, axis=1)[:, :k]
-        off = np.angle(np.exp(1j * (b[nn] - a[s:s + 64, None, :])))  # (n, k, 41), wrapped
-        for i, D in enumerate(off):  # one k-variable NNLS per test frame (not a hot path)
-            lam = 1e4 * max(1.0, np.linalg.norm(D))  # weight of the sum-to-one row
-            w, _ = nnls(np.vstack([D.T, lam * np.ones((1, len(D)))]),
-                        np.concatenate([np.zeros(D.shape[1]), [lam]]))
-            out[s + i, mask] = a[s + i] + (w / w.sum()) @ D
+    for i, D in enumerate(off):  # one k-variable NNLS per test frame (not a hot path)
+        lam = 1e4 * max(1.0, np.linalg.norm(D))  # weight of the sum-to-one row
+        w, _ = nnls(np.vstack([D.T, lam * np.ones((1, len(D)))]),
+                    np.concatenate([np.zeros(D.shape[1]), [lam]]))
+        out[i, mask] = a[i] + (w / w.sum()) @ D
     return out
 
 
