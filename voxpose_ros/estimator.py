@@ -30,9 +30,9 @@ code 2 (``runtime.run_node``).
 
 Status: every ``status_period`` a JSON ``std_msgs/String`` on ``/voxpose/status`` (counts,
 estimate time (``predict_ms`` wall, ``predict_cpu_ms`` the estimating thread's CPU time of the
-same: equal when the thread is never kept waiting), capture-to-publish latency of live stamps, ``publishers``: ``{"/voxels":
-matched publishers}``, ``subscribers``: output topic -> matched subscriptions), like the
-carver's, and the same with the model in use as ``diagnostic_msgs/msg/DiagnosticArray`` on
+same: equal when the thread is never kept waiting), capture-to-publish latency of live stamps,
+``publishers``: ``{"/voxels": matched publishers}``, ``subscribers``: output topic -> matched
+subscriptions), like the carver's, and the same with the model in use as ``diagnostic_msgs/msg/DiagnosticArray`` on
 ``/diagnostics``; every ``summary_period`` and at shutdown one log line.
 
 BLAS: the node runs OpenBLAS on one thread unless ``OPENBLAS_NUM_THREADS`` is set (it must be
