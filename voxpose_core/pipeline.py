@@ -64,6 +64,9 @@ class EstimatorConfig:
     moments: float = 0.0             # MPPCA latent moments beside eq. 5, this weight (MomentMap);
                                      # 0: eq. 5 alone, the paper's feature
     moment_components: int = 0       # PCA of the moments to this many (0: all K q)
+    occupancy: float = 0.0           # the body-centred occupancy histogram beside them, this
+                                     # weight (OccupancyMap; 0: none, the paper)
+    occupancy_components: int = 0    # PCA of the histogram to this many (0: all its cells)
 
     @classmethod
     def from_dict(cls, d: dict, source="config") -> "EstimatorConfig":
@@ -90,6 +93,8 @@ class EstimatorConfig:
             raise VoxposeError(f"{source}: pose_variance must be in (0, 1]")
         if not float(self.moments) >= 0 or int(self.moment_components) < 0:
             raise VoxposeError(f"{source}: moments and moment_components must be >= 0")
+        if not float(self.occupancy) >= 0 or int(self.occupancy_components) < 0:
+            raise VoxposeError(f"{source}: occupancy and occupancy_components must be >= 0")
         if float(self.moments) > 0 and self.features != "mppca":
             raise VoxposeError(f"{source}: moments are MPPCA statistics: they need "
                                f"features 'mppca', not {self.features!r}")
@@ -170,6 +175,73 @@ class MomentMap:
         return m
 
 
+class OccupancyMap:
+    """Occupancy histograms of frames (module ``occupancy``) -> the part of their feature
+    vectors appended after eq. 5 (and the moments).
+
+    The histograms are scaled so that their mean norm over the training frames is ``weight``
+    times that of the rest of the feature vector, then centred on their training mean and, with
+    ``n_components``, projected on their first principal directions (the kernel sees the same
+    distances to the share of the variance kept; the regressor's relevance vectors shrink from
+    1,728 occupancy numbers to ``n_components``).
+
+    Attributes
+    ----------
+    mean_ : ndarray (N_FEATURES,)
+    basis_ : ndarray (N_FEATURES, m), float32-exact, or None (all cells kept)
+    scale_ : float
+    n_features_ : int, m
+    """
+
+    def __init__(self, weight: float = 1.0, n_components: int = 0):
+        self.weight = float(weight)
+        self.n_components = int(n_components)
+
+    def fit(self, O: np.ndarray, X: np.ndarray) -> "OccupancyMap":
+        """``O`` (N, N_FEATURES) histograms of the training frames, ``X`` (N, D) the rest of
+        their feature vectors."""
+        O = np.asarray(O, dtype=np.float64)
+        norm_o = float(np.linalg.norm(O, axis=1).mean())
+        self.scale_ = (self.weight * float(np.linalg.norm(X, axis=1).mean()) / norm_o
+                       if norm_o > 0 else 0.0)
+        self.mean_ = O.mean(axis=0)
+        m = O.shape[1] if self.n_components == 0 else min(self.n_components, *O.shape)
+        if m < O.shape[1]:
+            _, _, Vt = np.linalg.svd(O - self.mean_, full_matrices=False)
+            self.basis_ = Vt[:m].T.astype(np.float32).astype(np.float64)
+        else:
+            self.basis_ = None
+        self.n_features_ = m
+        return self
+
+    def transform(self, O: np.ndarray) -> np.ndarray:
+        P = np.asarray(O, dtype=np.float64) - self.mean_
+        if self.basis_ is not None:
+            P = P @ self.basis_
+        return self.scale_ * P
+
+    def to_arrays(self) -> dict:
+        basis = np.zeros((0, 0)) if self.basis_ is None else self.basis_
+        return {"occupancy_mean": self.mean_, "occupancy_basis": basis.astype(np.float32),
+                "occupancy_scale": np.array(self.scale_)}
+
+    @classmethod
+    def from_arrays(cls, a, cfg) -> "OccupancyMap":
+        from .occupancy import N_FEATURES
+
+        m = cls(cfg.occupancy, cfg.occupancy_components)
+        m.mean_ = np.asarray(a["occupancy_mean"], dtype=np.float64)
+        basis = np.asarray(a["occupancy_basis"], dtype=np.float64)
+        m.scale_ = float(a["occupancy_scale"])
+        if m.mean_.shape != (N_FEATURES,) or basis.ndim != 2 or (
+                basis.size and basis.shape[0] != N_FEATURES):
+            raise ModelError(f"occupancy arrays disagree with its {N_FEATURES} cells: mean "
+                             f"{m.mean_.shape}, basis {basis.shape}")
+        m.basis_ = basis if basis.size else None
+        m.n_features_ = N_FEATURES if m.basis_ is None else basis.shape[1]
+        return m
+
+
 # ----------------------------------------------------------------------------- per frame
 @dataclass
 class FrameObservation:
@@ -179,6 +251,7 @@ class FrameObservation:
     centroid: np.ndarray     # (3,) world centroid of the occupied voxels
     height: float            # subject height h = divisions * l
     turned: tuple = ()       # descriptors of the frame turned by TURNS[n][1:] quarter turns
+    occupancy: np.ndarray | None = None  # (occupancy.N_FEATURES,) when the estimator uses it
 
 
 # Quarter turns about +z (x towards y) of the hypotheses of ``turns`` = 1, 2, 4: the rotations
@@ -212,10 +285,13 @@ def turn_grid(grid, k: int):
 class Describer:
     """Occupancy grid -> 3D shape contexts at the basis voxels (section 4)."""
 
-    def __init__(self, config: EstimatorConfig, pool=None, threads: int = 1):
+    def __init__(self, config: EstimatorConfig, pool=None, threads: int = 1,
+                 occupancy: bool | None = None):
         from .shape_context import ShapeContext3D
 
         self.config = config
+        # the occupancy histogram too: when the configuration uses it, or when asked
+        self.occupancy = float(config.occupancy) > 0 if occupancy is None else bool(occupancy)
         # describe the basis voxels in ``threads`` blocks, all but one on ``pool``
         self.pool, self.threads = pool, int(threads)
         self.sc = ShapeContext3D(r_max_factor=config.r_max_factor,
@@ -255,8 +331,12 @@ class Describer:
         basis = basis_voxels(surf, n=self.config.n_basis)
         h = self.config.divisions * grid.voxel_size
         if method == "reference":
+            from .occupancy import body_occupancy_reference
+
             desc = self.sc.describe(surf, basis, grid.voxel_size, h, method="sparse")
-            return FrameObservation(desc, grid.occupied_points().mean(axis=0), h)
+            o = (body_occupancy_reference(occ, self.config.divisions) if self.occupancy
+                 else None)
+            return FrameObservation(desc, grid.occupied_points().mean(axis=0), h, occupancy=o)
         desc = self.sc.describe(surf, basis, grid.voxel_size, h, pool=self.pool,
                                 blocks=self.threads)
         # mean index of the occupied voxels from their counts per slab of the box (exact
@@ -265,7 +345,12 @@ class Describer:
         sums = [np.arange(b.start, b.stop) @ inside.sum(axis=ax)
                 for b, ax in zip(box, ((1, 2), (0, 2), (0, 1)))]
         mean_ijk = np.array(sums, dtype=np.float64) / np.count_nonzero(inside)
-        return FrameObservation(desc, grid.index_to_world(mean_ijk), h)
+        o = None
+        if self.occupancy:
+            from .occupancy import body_occupancy
+
+            o = body_occupancy(occ, box, mean_ijk, self.config.divisions)
+        return FrameObservation(desc, grid.index_to_world(mean_ijk), h, occupancy=o)
 
 
 # ----------------------------------------------------------------------------- estimator
@@ -342,24 +427,57 @@ class PoseEstimator:
     def _moments(self) -> bool:
         return float(self.config.moments) > 0
 
+    @property
+    def _occupancy(self) -> bool:
+        return float(self.config.occupancy) > 0
+
     def feature_vectors(self, observations) -> np.ndarray:
-        """(N, D) feature vectors of many frames (eq. 5, and the moments: :class:`MomentMap`)."""
+        """(N, D) feature vectors of many frames (eq. 5, and the moments: :class:`MomentMap`,
+        and the occupancy histogram: module ``occupancy``)."""
         desc, idx = _stack(observations)
-        return self._features(desc, idx, len(observations))
+        return self._features(desc, idx, len(observations), occupancy=self._occupancies(
+            observations))
 
-    def _features(self, desc, idx, n_frames, **kw) -> np.ndarray:
-        """Feature vectors of the frames of stacked descriptors ``desc`` (frame ``idx``)."""
+    def _occupancies(self, observations, k: int = 0):
+        """(N, N_FEATURES) occupancy histograms of observations, turned by ``k`` quarter
+        turns, or None when the model does not use them."""
+        if not self._occupancy:
+            return None
+        from .occupancy import turn_occupancy
+
+        if any(o.occupancy is None for o in observations):
+            raise ValueError("this model uses the occupancy histogram: describe the frames "
+                             "with it (Describer(..., occupancy=True))")
+        return np.stack([turn_occupancy(o.occupancy, k) if k else o.occupancy
+                         for o in observations])
+
+    def _features(self, desc, idx, n_frames, occupancy=None, **kw) -> np.ndarray:
+        """Feature vectors of the frames of stacked descriptors ``desc`` (frame ``idx``), and
+        their occupancy histograms (N, N_FEATURES) when the model uses them."""
         if not self._moments:
-            return self.features_.transform_sets(desc, idx, n_frames=n_frames, **kw)
-        S = self.features_.transform_sets(desc, idx, n_frames=n_frames, moments=True, **kw)
-        return self.moment_map_.transform(S)
+            X = self.features_.transform_sets(desc, idx, n_frames=n_frames, **kw)
+        else:
+            S = self.features_.transform_sets(desc, idx, n_frames=n_frames, moments=True, **kw)
+            X = self.moment_map_.transform(S)
+        return self._with_occupancy(X, occupancy)
 
-    def _frame_features(self, descriptors) -> np.ndarray:
+    def _frame_features(self, descriptors, occupancy=None) -> np.ndarray:
         """The feature vector of one frame (single-frame path)."""
         if not self._moments:
-            return self.features_.transform_set(descriptors)  # eq. 5
-        S = self.features_.transform_set(descriptors, moments=True)
-        return self.moment_map_.transform(S[None])[0]
+            x = self.features_.transform_set(descriptors)  # eq. 5
+        else:
+            S = self.features_.transform_set(descriptors, moments=True)
+            x = self.moment_map_.transform(S[None])[0]
+        if occupancy is None:
+            return self._with_occupancy(x[None], None)[0]
+        return self._with_occupancy(x[None], np.asarray(occupancy)[None])[0]
+
+    def _with_occupancy(self, X, occupancy):
+        if not self._occupancy:
+            return X
+        if occupancy is None:
+            raise ValueError("this model uses the occupancy histogram: none was given")
+        return np.hstack([X, self.occupancy_map_.transform(occupancy)])
 
     # ---- training
     def fit(self, observations, angles, root_positions, true_heights=None, groups=None,
@@ -399,6 +517,13 @@ class PoseEstimator:
                 f"dimensions, weight {c.moments:g}")
         else:
             X = self.features_.transform_sets(desc, idx, n_frames=N)
+        if self._occupancy:  # weighted against the rest as the moments are (MomentMap)
+            O = self._occupancies(observations)
+            self.occupancy_map_ = OccupancyMap(c.occupancy, c.occupancy_components).fit(O, X)
+            X = self._with_occupancy(X, O)
+            del O
+            log(f"  occupancy: {self.occupancy_map_.mean_.size} cells -> "
+                f"{self.occupancy_map_.n_features_} dimensions, weight {c.occupancy:g}")
         t1 = time.perf_counter()
         self.pose_pca_ = PosePCA(variance=c.pose_variance, encoding=c.encoding,
                                  keep_torso=c.keep_torso).fit(angles)
@@ -428,8 +553,8 @@ class PoseEstimator:
             self.width_ = widths[0]
         keep = _cap(np.arange(N), c.max_train_frames, rng)
         self.regressor_ = self._new_regressor(self.width_).fit(X[keep], Y[keep])
-        if self._moments:  # the file keeps them in float32: the model in memory is the file's
-            R = self.regressor_
+        if self._moments or self._occupancy:  # the file keeps them in float32: the model in
+            R = self.regressor_                   # memory is the file's
             R.relevance_X_ = R.relevance_X_.astype(np.float32).astype(np.float64)
         self.n_train_ = len(keep)
         heights = np.array([o.height for o in observations])
@@ -491,7 +616,9 @@ class PoseEstimator:
         for j in range(n_turned):
             desc, idx = _stack([FrameObservation(o.turned[j], o.centroid, o.height)
                                 for o in observations])
-            X.append(self._features(desc, idx, len(observations)))
+            k = TURNS[n_turned + 1][j + 1]
+            X.append(self._features(desc, idx, len(observations),
+                                    occupancy=self._occupancies(observations, k)))
         return self._pose_of(np.stack(X), observations)
 
     def _pose_of(self, X, observations):
@@ -531,7 +658,7 @@ class PoseEstimator:
             from .mppca import MPPCA
 
             ref = {"method": "reference"} if isinstance(self.features_, MPPCA) else {}
-            X = self._features(desc, idx, 1, **ref)
+            X = self._features(desc, idx, 1, occupancy=self._occupancies(obs), **ref)
             angles, root, scale = self._pose_of(X[None], obs)
             joints = self.joint_positions(angles, root, scale, method="reference")
             return angles[0], joints[0]
@@ -544,8 +671,13 @@ class PoseEstimator:
         joints. ``joint_positions(angles, root, height)[0]`` are :meth:`predict`'s joints."""
         self._check_fitted()
         obs = self.describer(grid, turns=self.turns)
-        X = np.stack([self._frame_features(d)  # one frame per hypothesis
-                      for d in (obs.descriptors,) + obs.turned])
+        occ = [None] * (1 + len(obs.turned))
+        if self._occupancy:
+            from .occupancy import turn_occupancy
+
+            occ = [turn_occupancy(obs.occupancy, k) for k in TURNS[self.turns]]
+        X = np.stack([self._frame_features(d, o)  # one frame per hypothesis
+                      for d, o in zip((obs.descriptors,) + obs.turned, occ)])
         angles, root, scale = self._pose_of(X[:, None], [obs])
         return angles[0], root[0], scale[0]
 
@@ -597,9 +729,11 @@ class PoseEstimator:
         arrays.update(_features_to_arrays(self.features_))
         if self._moments:
             arrays.update(self.moment_map_.to_arrays())
+        if self._occupancy:
+            arrays.update(self.occupancy_map_.to_arrays())
         arrays.update(self.pose_pca_.to_arrays())
         arrays.update(self.regressor_.to_arrays(include_sigma=False))
-        if self._moments:  # float32 (fit rounded them): the bulk of a model with moments
+        if self._moments or self._occupancy:  # float32 (fit rounded them): the bulk of a model
             arrays["mvrvm_relevance_X"] = arrays["mvrvm_relevance_X"].astype(np.float32)
         t = self.template()
         arrays.update({"template_names": np.array(t.names), "template_parents": t.parents,
@@ -655,6 +789,8 @@ class PoseEstimator:
             est.features_ = _features_from_arrays(cfg, a)
             if est._moments:
                 est.moment_map_ = MomentMap.from_arrays(a, cfg)
+            if est._occupancy:
+                est.occupancy_map_ = OccupancyMap.from_arrays(a, cfg)
             read_regression(est, a)
             est.height_ratio_ = float(a["height_ratio"])
         except Exception as exc:
@@ -663,11 +799,13 @@ class PoseEstimator:
         W = est.regressor_.weights_
         if W.shape[0] != M + 3:
             raise ModelError(f"{path}: regressor has {W.shape[0]} outputs, expected {M + 3}")
-        D = est.moment_map_.n_features_ if est._moments else cfg.n_components
+        D = ((est.moment_map_.n_features_ if est._moments else cfg.n_components)
+             + (est.occupancy_map_.n_features_ if est._occupancy else 0))
         d = est.regressor_.relevance_X_.shape[1] if est.regressor_.n_relevance_ else D
         if d != D:
             raise ModelError(f"{path}: regressor inputs ({d}) disagree with the {D} features "
-                             f"(K={cfg.n_components}{', with moments' if est._moments else ''})")
+                             f"(K={cfg.n_components}{', with moments' if est._moments else ''}"
+                             f"{', with occupancy' if est._occupancy else ''})")
         if list(a["template_names"]) != list(est.template().names):
             raise ModelError(f"{path}: skeleton template is not the canonical CMU skeleton")
         est.source_ = str(path)
