@@ -14,7 +14,8 @@ frame) so that both paths see the same machine load:
   revision REV instead (its ``voxpose_core`` is extracted to a temporary directory).
 
 Stage times are CPU time (``time.process_time``) per frame; the table gives their medians and
-the total is the median of the per-frame sums (voxels to pose: surface, basis, 3DSC, centroid,
+the total is the median of the per-frame sums (voxels to pose: surface, basis, 3DSC, centroid
+(and the occupancy histogram, for a model that uses it),
 features, MVRVM, pose PCA, FK). ``predict`` is ``PoseEstimator.predict(grid)`` end to end. The
 paths' outputs are compared on every frame. Last, ``predict`` with the quarter-turn hypotheses
 (``set_turns``: 1, 2, 4) and the live node's 3DSC threads (``set_threads``: 1, 2), CPU and wall
@@ -73,9 +74,16 @@ def _old_stages(est, grid, pt, mods):
         desc = est.describer.sc.describe(surf, basis, grid.voxel_size, h)
     t.append(pt())
     centroid = grid.occupied_points().mean(axis=0)
+    occ = None
+    if getattr(est, "_occupancy", False):  # the occupancy histogram (with the centroid)
+        from voxpose_core.occupancy import body_occupancy_reference
+
+        occ = body_occupancy_reference(grid.occupancy, est.config.divisions)[None]
     t.append(pt())
     idx = np.zeros(len(desc), dtype=int)
     kw = {"method": "reference"} if pipeline is None else {}
+    if occ is not None:
+        kw["occupancy"] = occ
     x = (est._features(desc, idx, 1, **kw) if hasattr(est, "_features")  # moments too
          else est.features_.transform_sets(desc, idx, n_frames=1, **kw))
     t.append(pt())
@@ -107,9 +115,15 @@ def _new_stages(est, grid, pt):
     inside = occ[box]
     sums = [np.arange(b.start, b.stop) @ inside.sum(axis=ax)
             for b, ax in zip(box, ((1, 2), (0, 2), (0, 1)))]
-    centroid = grid.index_to_world(np.array(sums, dtype=np.float64) / np.count_nonzero(inside))
+    mean_ijk = np.array(sums, dtype=np.float64) / np.count_nonzero(inside)
+    centroid = grid.index_to_world(mean_ijk)
+    occ = None
+    if getattr(est, "_occupancy", False):  # the occupancy histogram (with the centroid)
+        from voxpose_core.occupancy import body_occupancy
+
+        occ = body_occupancy(grid.occupancy, box, mean_ijk, est.config.divisions)
     t.append(pt())
-    x = est._frame_features(desc)[None]
+    x = est._frame_features(desc, occ)[None]
     t.append(pt())
     Y = est.regressor_.predict(x)
     t.append(pt())

@@ -247,8 +247,13 @@ def write_report(R, md_path, fig_dir):
     rd = R["reduced"]
     moments = float(dm["config"].get("moments") or 0) > 0
     ours = "MPPCA, eq. 5 + latent moments" if moments else "MPPCA"
+    if float(dm["config"].get("occupancy") or 0) > 0:
+        ours += " + occupancy histogram"
     rows = [(f"{ours} (bundled model)", "full", R["default"], "mppca"),
             (ours, "reduced", rd["mppca"], "mppca")]
+    if "mppca_moments" in rd:
+        rows.append(("MPPCA, eq. 5 + latent moments (no occupancy histogram)", "reduced",
+                     rd["mppca_moments"], "mppca"))
     if "mppca_eq5" in rd:
         rows.append(("MPPCA, eq. 5 alone (the paper's feature)", "reduced", rd["mppca_eq5"], "mppca"))
     rows += [("k-means histogram", "reduced", rd["kmeans"], "kmeans"),
@@ -415,10 +420,12 @@ def targets(R, w):
     rd = R["reduced"]
     if isinstance(rd.get("agarwal_triggs"), dict):
         for sel, name in (("all", "all test frames"), ("turn_09_12", "09_12")):
-            mp = rd["mppca"][sel]["full_body"]
+            key = "mppca_moments" if "mppca_moments" in rd else "mppca"  # the features alone
+            mp = rd[key][sel]["full_body"]
             others = min(rd["kmeans"][sel]["full_body"], rd["agarwal_triggs"][sel]["full_body"])
-            rows.append((f"MPPCA ahead of k-means and Agarwal-Triggs ({name}, reduced scale)", mp,
-                         mp < others))
+            what = " (eq. 5 + moments, no occupancy histogram)" if key != "mppca" else ""
+            rows.append((f"MPPCA{what} ahead of k-means and Agarwal-Triggs ({name}, reduced "
+                         "scale)", mp, mp < others))
     for grp in sorted({v["group"] for v in R["variants"] if v["group"].startswith("rig")}):
         rigs = [v for v in R["variants"] if v["group"] == grp and v["label"] != "train"]
         if rigs:
@@ -458,8 +465,15 @@ def reading(R, w):
       f"{100 * R['default_model']['n_relevance'] / R['default_model']['n_train']:.0f} % of its examples as "
       "relevance vectors (the paper 24 %): the feature-to-pose map is far less smooth on our data.")
     if isinstance(rd.get("agarwal_triggs"), dict):
-        m, k, at = (rd[x]["all"] for x in ("mppca", "kmeans", "agarwal_triggs"))
-        mt, kt, att = (rd[x]["turn_09_12"] for x in ("mppca", "kmeans", "agarwal_triggs"))
+        mk = "mppca_moments" if "mppca_moments" in rd else "mppca"  # the features alone
+        m, k, at = (rd[x]["all"] for x in (mk, "kmeans", "agarwal_triggs"))
+        mt, kt, att = (rd[x]["turn_09_12"] for x in (mk, "kmeans", "agarwal_triggs"))
+        if mk != "mppca":
+            o, ot = rd["mppca"]["all"], rd["mppca"]["turn_09_12"]
+            w(f"- **The occupancy histogram** (reduced scale, same frames): eq. 5 + moments "
+              f"{m['full_body']:.2f} -> {o['full_body']:.2f} deg with it over all test frames "
+              f"(heading {m['heading']:.2f} -> {o['heading']:.2f}), on 09_12 {mt['full_body']:.2f} "
+              f"-> {ot['full_body']:.2f}. The feature comparisons below leave it out.")
         e5 = rd.get("mppca_eq5")
         eq5_txt = (f" (eq. 5 alone, the paper's feature: {e5['all']['full_body']:.2f}, on 09_12 "
                    f"{e5['turn_09_12']['full_body']:.2f})" if isinstance(e5, dict) else "")

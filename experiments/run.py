@@ -47,7 +47,7 @@ from experiments.common import (PAPER_FIG4, PAPER_RELEVANCE, PAPER_TABLE1, PAPER
 CORE = ROOT / "voxpose_core"
 SRC = {  # the modules each kind of intermediate depends on
     "grids": source_fingerprint([CORE / f for f in ("carve.py", "bag.py", "rig.py", "camera.py", "grid.py")]),
-    "obs": source_fingerprint([CORE / f for f in ("shape_context.py", "surface.py")]),
+    "obs": source_fingerprint([CORE / f for f in ("shape_context.py", "surface.py", "occupancy.py")]),
     "model": source_fingerprint([CORE / f for f in ("pipeline.py", "mppca.py", "kmeans_features.py",
                                                     "mvrvm.py", "pose_pca.py")]),
     "synth": source_fingerprint([CORE / f for f in ("synth.py", "render.py", "body.py", "noise.py",
@@ -223,9 +223,9 @@ def obs_job(args):
 
     gpath = grids_job((bag, carve, stride, root))
     grids, meta = load_grids(gpath)
-    describer = Describer(EstimatorConfig(**desc))
+    describer = Describer(EstimatorConfig(**desc), occupancy=True)  # for models that use it
     turns = int(desc.get("turns", 1))  # the quarter-turn hypotheses' descriptors too
-    descs, cents, hs, dms = [], [], [], []
+    descs, cents, hs, dms, occs = [], [], [], [], []
     turned = [[] for _ in range(turns - 1)]
     for g in grids:
         t0 = time.perf_counter()
@@ -236,13 +236,15 @@ def obs_job(args):
             turned[j].append(d.astype(np.float32))
         cents.append(o.centroid)
         hs.append(o.height)
+        occs.append(o.occupancy.astype(np.float32))
     counts = np.array([len(d) for d in descs], dtype=np.int64)
     extra = {}
     for j, ds in enumerate(turned):
         extra[f"turned{j}"] = np.concatenate(ds)
         extra[f"turned{j}_counts"] = np.array([len(d) for d in ds], dtype=np.int64)
     atomic_savez(path, desc=np.concatenate(descs), counts=counts, centroid=np.array(cents),
-                 height=np.array(hs), describe_ms=np.array(dms), **extra, **meta)
+                 height=np.array(hs), describe_ms=np.array(dms), occupancy=np.array(occs),
+                 **extra, **meta)
     return str(path)
 
 
@@ -255,7 +257,9 @@ def load_obs(path, step=1):
     starts = ends - z["counts"]
     keep = np.arange(0, len(ends), step)
     desc = z["desc"]
-    obs = [FrameObservation(desc[starts[i]:ends[i]], z["centroid"][i], float(z["height"][i]))
+    occ = z["occupancy"].astype(np.float64) if "occupancy" in z.files else None
+    obs = [FrameObservation(desc[starts[i]:ends[i]], z["centroid"][i], float(z["height"][i]),
+                            occupancy=None if occ is None else occ[i])
            for i in keep]
     j = 0
     while f"turned{j}" in z.files:  # quarter-turn hypotheses (obs_job with desc turns > 1)
@@ -618,10 +622,17 @@ def run(args):
         red["width_factors"] = [picked]
     specs = [{"name": "mppca", "config": dict(red, features="mppca"), "parts": parts},
              {"name": "kmeans", "config": dict(red, features="kmeans", moments=0.0,
-                                               moment_components=0), "parts": parts}]
+                                               moment_components=0, occupancy=0.0,
+                                               occupancy_components=0),
+              "parts": parts}]
+    if float(red.get("occupancy") or 0) > 0:  # ours without the occupancy histogram: the
+        specs.insert(1, {"name": "mppca_moments",  # MPPCA features against k-means alone
+                         "config": dict(red, occupancy=0.0, occupancy_components=0),
+                         "parts": parts})
     if float(red.get("moments") or 0) > 0:  # the paper's feature alone beside ours
         specs.insert(1, {"name": "mppca_eq5", "config": dict(red, features="mppca", moments=0.0,
-                                                             moment_components=0,
+                                                             moment_components=0, occupancy=0.0,
+                                                             occupancy_components=0,
                                                              width_factors=red_eq5_widths),
                          "parts": parts})
     at_ok = (CORE / "agarwal_triggs.py").is_file()
@@ -833,7 +844,7 @@ def speed_stage(default, base_obs_path, red_info, train_obs, scale, root):
     feat, reg = [], []
     for o in d["obs"][:n]:
         t0 = time.perf_counter()
-        x = default._frame_features(o.descriptors)[None]
+        x = default._frame_features(o.descriptors, o.occupancy)[None]
         t1 = time.perf_counter()
         angles, root_pos, h = default._pose_of(x[None], [o])
         default.joint_positions(angles, root_pos, h)
