@@ -210,7 +210,8 @@ def write_report(R, md_path, fig_dir):
       f"{', '.join(sc['sweep_val_trials'])} ({R['sweeps'][0]['train_frames']} frames), validated on every "
       f"{sc['sweep_val_stride']}th frame of those held-out training trials ({R['sweeps'][0]['val']['frames']} "
       "frames; the test set is not used for choosing parameters); one parameter changed at a time from the paper's "
-      "R_max = h/3, 4x5x10, K = 200.")
+      "R_max = h/3, 4x5x10, K = 200; the bundled model's features without its occupancy histogram (not in the "
+      "paper: it would carry much of the frame and flatten the curves of the paper's parameters).")
     vt = ", ".join(f"{t}" + (f" frames {fr[0]}:{fr[1]}" if fr else "") for t, fr in R["variant_trials"])
     nvf = next(v for v in R["variants"] if v["group"] == "rig")["frames"]
     w(f"- **Test-time variants**: a subset of the test trials ({vt}; {nvf} frames), re-rendered with "

@@ -682,7 +682,9 @@ def run(args):
     def carve_of(d):
         return dict(carve0, divisions=float(d["divisions"]))
 
-    sweep_cfg = dict(dcfg)
+    # the sweeps vary the paper's descriptor and mixture: without the occupancy histogram (not in
+    # the paper), which would carry much of the frame and flatten their curves
+    sweep_cfg = dict(dcfg, occupancy=0.0, occupancy_components=0)
     sweep_cfg.update({"width_factors": scale["red_width_factors"], "max_train_frames": 100_000,
                       "max_descriptors": 350_000, "em_samples": scale["red_em_samples"], "seed": 0})
     with T("D Figure 4 sweeps"):
