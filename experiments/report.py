@@ -355,16 +355,20 @@ def write_report(R, md_path, fig_dir):
     w("| stage | ms per frame |")
     w("|---|---|")
     w(f"| carving (6 x 640x480, l = h/60) | {sp['carve_ms']:.2f} |")
-    w(f"| 3DSC descriptors (surface, basis voxels, soft votes) | {sp['describe_ms']:.2f} |")
+    w(f"| 3DSC descriptors (surface, basis voxels, soft votes) and the occupancy histogram | {sp['describe_ms']:.2f} |")
     mom = float(R["default_model"]["config"].get("moments") or 0) > 0
-    w(f"| MPPCA features (eq. 5, K = 200{' + latent moments, PCA 400' if mom else ''}) | {sp['features_ms']:.2f} |")
+    occ = float(R["default_model"]["config"].get("occupancy") or 0) > 0
+    w(f"| MPPCA features (eq. 5, K = 200{' + latent moments, PCA 400' if mom else ''}"
+      f"{' + occupancy histogram, PCA ' + str(R['default_model']['config']['occupancy_components']) if occ else ''})"
+      f" | {sp['features_ms']:.2f} |")
     w(f"| MVRVM regression + pose decode + joints | {sp['regression_ms']:.2f} |")
     tot = sp['carve_ms'] + sp['describe_ms'] + sp['features_ms'] + sp['regression_ms']
     w(f"| **total** | **{tot:.2f}** ({1e3 / tot:.0f} frames/s) |")
     w("")
     w("Training time per stage: the bundled model (full scale, `make model`): docs/RESULTS.md (measured "
-      "when it was trained: 1,209 s wall, of which carving + describing 24,952 frames 285 s, MPPCA and the "
-      "moments 220 s, pose PCA + MVRVM with the width search 703 s). The reduced models of this run: see "
+      "when it was trained: 1,694 s wall, of which carving + describing 24,952 frames 261 s, MPPCA, the "
+      "moments and the occupancy histogram 189 s, pose PCA + MVRVM with the width search 1,243 s). The "
+      "reduced models of this run: see "
       "Table 1's training cost line. MVRVM fit time against training-set size (reduced MPPCA features, "
       "fixed width):")
     w("")
