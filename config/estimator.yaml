@@ -7,7 +7,7 @@ estimator:
   ros__parameters:
     model: ""               # a model file (.npz); empty: the bundled default model
                             # (bundled too: voxpose_core/data/models/fast.npz, voxels -> pose
-                            # ~9.6 against ~14 ms, 1.2 deg less accurate; kmeans.npz, the baseline)
+                            # ~7.5 against ~12 ms, 0.25 deg less accurate; kmeans.npz, the baseline)
     queue_depth: 16         # grids waiting; when full the oldest is skipped (counted): absorbs
                             # the carver's start-up burst (0.3-0.4 s) without a loss
     reliability: reliable   # or best_effort, for a best-effort carver
