@@ -11,7 +11,7 @@ from voxpose_core.pipeline import (Describer, EstimatorConfig, PoseEstimator, ob
                                    train_from_bags, turn_grid)
 from voxpose_core.surface import occupied_box
 
-from test_pipeline import SMALL, bags  # noqa: F401  (the module's synthetic bags)
+from test_pipeline import SMALL, bags, damaged_copy  # noqa: F401  (bags: its synthetic bags)
 
 DIV = 60.0
 
@@ -128,11 +128,13 @@ def test_occupancy_model_round_trips_and_paths_agree(bags, tmp_path, components)
     again.set_turns(1)
     np.testing.assert_allclose(again.predict(grids[0], method="reference")[0],
                                again.predict(grids[0])[0], rtol=0, atol=1e-6)
-    with np.load(path) as z:
-        arrays = {k: z[k] for k in z.files if k != "occupancy_scale"}
-    np.savez(tmp_path / "bad.npz", **arrays)
+    bad = damaged_copy(path, tmp_path / "bad.npz", lambda a: a.pop("occupancy_scale"))
     with pytest.raises(ModelError, match="occupancy_scale"):
-        PoseEstimator.load(tmp_path / "bad.npz")
+        PoseEstimator.load(bad)
+    short = damaged_copy(path, tmp_path / "short.npz",
+                         lambda a: a.update(occupancy_mean=a["occupancy_mean"][:-1]))
+    with pytest.raises(ModelError, match="occupancy arrays disagree with its cells = 1728"):
+        PoseEstimator.load(short)
 
 
 def test_occupancy_changes_the_estimate_and_is_required(bags):  # noqa: F811

@@ -20,6 +20,15 @@ SMALL = dict(n_components=12, n_latent=3, mppca_max_iter=15, max_descriptors=200
              em_samples=20000, width_factors=(1.0,), max_train_frames=400)
 
 
+def damaged_copy(path, out, edit):
+    """A copy of model file ``path`` at ``out`` whose arrays ``edit(arrays)`` changed in place."""
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    edit(arrays)
+    np.savez(out, **arrays)
+    return out
+
+
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory):
     d = tmp_path_factory.mktemp("pipe")
@@ -329,12 +338,10 @@ def test_moments_model_round_trips_and_paths_agree(bags, tmp_path, components):
     grid = carve_bag(str(bags["t"]))["grids"][0]
     a3, _ = again.predict(grid)
     np.testing.assert_allclose(a3, a1[0], rtol=0, atol=1e-9)
-    with np.load(path) as z:
-        arrays = {k: z[k] for k in z.files}
-    arrays["moments_mean"] = arrays["moments_mean"][:-1]
-    np.savez(tmp_path / "bad.npz", **arrays)
+    bad = damaged_copy(path, tmp_path / "bad.npz",
+                       lambda a: a.update(moments_mean=a["moments_mean"][:-1]))
     with pytest.raises(ModelError, match="moment arrays disagree"):
-        PoseEstimator.load(tmp_path / "bad.npz")
+        PoseEstimator.load(bad)
 
 
 def test_moments_need_mppca_features():

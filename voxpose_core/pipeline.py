@@ -101,6 +101,34 @@ class EstimatorConfig:
 
 
 # ----------------------------------------------------------------------------- features
+def _pca_basis(Z: np.ndarray, mean: np.ndarray, n_components: int):
+    """The first ``n_components`` principal directions of the rows of ``Z`` about ``mean`` as
+    columns, rounded to float32 (what a model file keeps), or None when they would be all of
+    them (``n_components`` 0 or at least the dimension)."""
+    m = Z.shape[1] if n_components == 0 else min(n_components, *Z.shape)
+    if m >= Z.shape[1]:
+        return None
+    _, _, Vt = np.linalg.svd(Z - mean, full_matrices=False)
+    return Vt[:m].T.astype(np.float32).astype(np.float64)
+
+
+def _map_arrays(prefix: str, mean, basis, scale) -> dict:
+    """A centred, projected and scaled map's arrays in a model file (no basis: a 0 x 0 one)."""
+    basis = np.zeros((0, 0)) if basis is None else basis
+    return {f"{prefix}_mean": mean, f"{prefix}_basis": basis.astype(np.float32),
+            f"{prefix}_scale": np.array(scale)}
+
+
+def _read_map_arrays(a, prefix: str, dim: int, what: str):
+    """``(mean, basis or None, scale)`` of :func:`_map_arrays` read back, checked against the
+    input dimension ``dim`` (``what`` names the map and the dimension in the error)."""
+    mean = np.asarray(a[f"{prefix}_mean"], dtype=np.float64)
+    basis = np.asarray(a[f"{prefix}_basis"], dtype=np.float64)
+    if mean.shape != (dim,) or basis.ndim != 2 or (basis.size and basis.shape[0] != dim):
+        raise ModelError(f"{what} = {dim}: mean {mean.shape}, basis {basis.shape}")
+    return mean, (basis if basis.size else None), float(a[f"{prefix}_scale"])
+
+
 class MomentMap:
     """MPPCA statistics of a frame -> its feature vector, when the latent moments are used.
 
@@ -131,18 +159,12 @@ class MomentMap:
         S = np.asarray(S, dtype=np.float64)
         H, Z = S[:, :self.K], S[:, self.K:]
         self.mean_ = Z.mean(axis=0)
-        m = Z.shape[1] if self.n_components in (0, None) else min(self.n_components, Z.shape[1],
-                                                                   len(Z))
-        if m < Z.shape[1]:
-            _, _, Vt = np.linalg.svd(Z - self.mean_, full_matrices=False)
-            self.basis_ = Vt[:m].T.astype(np.float32).astype(np.float64)
-        else:
-            self.basis_ = None  # all of them
+        self.basis_ = _pca_basis(Z, self.mean_, self.n_components or 0)  # None: all of them
         P = self._project(Z)
         norm_h = float(np.linalg.norm(H, axis=1).mean())
         norm_p = float(np.linalg.norm(P, axis=1).mean())
         self.scale_ = self.weight * norm_h / norm_p if norm_p > 0 else 0.0
-        self.n_features_ = self.K + m
+        self.n_features_ = self.K + P.shape[1]
         return self
 
     def _project(self, Z):
@@ -156,22 +178,15 @@ class MomentMap:
         return np.hstack([S[:, :self.K], P])
 
     def to_arrays(self) -> dict:
-        basis = np.zeros((0, 0)) if self.basis_ is None else self.basis_
-        return {"moments_mean": self.mean_, "moments_basis": basis.astype(np.float32),
-                "moments_scale": np.array(self.scale_)}
+        return _map_arrays("moments", self.mean_, self.basis_, self.scale_)
 
     @classmethod
     def from_arrays(cls, a, cfg) -> "MomentMap":
         m = cls(cfg.n_components, cfg.moments, cfg.moment_components)
-        m.mean_ = np.asarray(a["moments_mean"], dtype=np.float64)
-        basis = np.asarray(a["moments_basis"], dtype=np.float64)
-        m.scale_ = float(a["moments_scale"])
         kq = cfg.n_components * cfg.n_latent
-        if m.mean_.shape != (kq,) or basis.ndim != 2 or basis.size and basis.shape[0] != kq:
-            raise ModelError(f"moment arrays disagree with K q = {kq}: mean {m.mean_.shape}, "
-                             f"basis {basis.shape}")
-        m.basis_ = basis if basis.size else None
-        m.n_features_ = cfg.n_components + (kq if m.basis_ is None else basis.shape[1])
+        m.mean_, m.basis_, m.scale_ = _read_map_arrays(a, "moments", kq,
+                                                       "moment arrays disagree with K q")
+        m.n_features_ = cfg.n_components + (kq if m.basis_ is None else m.basis_.shape[1])
         return m
 
 
@@ -205,13 +220,8 @@ class OccupancyMap:
         self.scale_ = (self.weight * float(np.linalg.norm(X, axis=1).mean()) / norm_o
                        if norm_o > 0 else 0.0)
         self.mean_ = O.mean(axis=0)
-        m = O.shape[1] if self.n_components == 0 else min(self.n_components, *O.shape)
-        if m < O.shape[1]:
-            _, _, Vt = np.linalg.svd(O - self.mean_, full_matrices=False)
-            self.basis_ = Vt[:m].T.astype(np.float32).astype(np.float64)
-        else:
-            self.basis_ = None
-        self.n_features_ = m
+        self.basis_ = _pca_basis(O, self.mean_, self.n_components)  # None: every cell
+        self.n_features_ = O.shape[1] if self.basis_ is None else self.basis_.shape[1]
         return self
 
     def transform(self, O: np.ndarray) -> np.ndarray:
@@ -221,24 +231,16 @@ class OccupancyMap:
         return self.scale_ * P
 
     def to_arrays(self) -> dict:
-        basis = np.zeros((0, 0)) if self.basis_ is None else self.basis_
-        return {"occupancy_mean": self.mean_, "occupancy_basis": basis.astype(np.float32),
-                "occupancy_scale": np.array(self.scale_)}
+        return _map_arrays("occupancy", self.mean_, self.basis_, self.scale_)
 
     @classmethod
     def from_arrays(cls, a, cfg) -> "OccupancyMap":
         from .occupancy import N_FEATURES
 
         m = cls(cfg.occupancy, cfg.occupancy_components)
-        m.mean_ = np.asarray(a["occupancy_mean"], dtype=np.float64)
-        basis = np.asarray(a["occupancy_basis"], dtype=np.float64)
-        m.scale_ = float(a["occupancy_scale"])
-        if m.mean_.shape != (N_FEATURES,) or basis.ndim != 2 or (
-                basis.size and basis.shape[0] != N_FEATURES):
-            raise ModelError(f"occupancy arrays disagree with its {N_FEATURES} cells: mean "
-                             f"{m.mean_.shape}, basis {basis.shape}")
-        m.basis_ = basis if basis.size else None
-        m.n_features_ = N_FEATURES if m.basis_ is None else basis.shape[1]
+        m.mean_, m.basis_, m.scale_ = _read_map_arrays(
+            a, "occupancy", N_FEATURES, "occupancy arrays disagree with its cells")
+        m.n_features_ = N_FEATURES if m.basis_ is None else m.basis_.shape[1]
         return m
 
 
