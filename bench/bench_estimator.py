@@ -121,7 +121,7 @@ def _new_stages(est, grid, pt):
     if getattr(est, "_occupancy", False):  # the occupancy histogram (with the centroid)
         from voxpose_core.occupancy import body_occupancy
 
-        occ = body_occupancy(grid.occupancy, box, mean_ijk, est.config.divisions)
+        occ = body_occupancy(grid.occupancy, box, mean_ijk, est.config.divisions)[None]
     t.append(pt())
     x = est._frame_features(desc, occ)[None]
     t.append(pt())

@@ -411,6 +411,12 @@ def write_report(R, md_path, fig_dir):
     return md_path
 
 
+def _features_key(rd):
+    """The reduced model that compares MPPCA features with k-means: ours without the occupancy
+    histogram when the run trained one (``mppca_moments``), else ours."""
+    return "mppca_moments" if "mppca_moments" in rd else "mppca"
+
+
 def targets(R, w):
     """Issue 5's targets, checked against this run's numbers."""
     paper = {"walk": 2.5, "run": 5.6, "jump": 4.9, "turn": 5.3}
@@ -425,7 +431,7 @@ def targets(R, w):
     rd = R["reduced"]
     if isinstance(rd.get("agarwal_triggs"), dict):
         for sel, name in (("all", "all test frames"), ("turn_09_12", "09_12")):
-            key = "mppca_moments" if "mppca_moments" in rd else "mppca"  # the features alone
+            key = _features_key(rd)
             mp = rd[key][sel]["full_body"]
             others = min(rd["kmeans"][sel]["full_body"], rd["agarwal_triggs"][sel]["full_body"])
             what = " (eq. 5 + moments, no occupancy histogram)" if key != "mppca" else ""
@@ -470,7 +476,7 @@ def reading(R, w):
       f"{100 * R['default_model']['n_relevance'] / R['default_model']['n_train']:.0f} % of its examples as "
       "relevance vectors (the paper 24 %): the feature-to-pose map is far less smooth on our data.")
     if isinstance(rd.get("agarwal_triggs"), dict):
-        mk = "mppca_moments" if "mppca_moments" in rd else "mppca"  # the features alone
+        mk = _features_key(rd)
         m, k, at = (rd[x]["all"] for x in (mk, "kmeans", "agarwal_triggs"))
         mt, kt, att = (rd[x]["turn_09_12"] for x in (mk, "kmeans", "agarwal_triggs"))
         if mk != "mppca":

@@ -56,6 +56,7 @@ SRC = {  # the modules each kind of intermediate depends on
                                                  "mvrvm.py", "pose_pca.py")]),
 }
 DEFAULT_MODEL = CORE / "data" / "models" / "default.npz"
+NO_OCCUPANCY = {"occupancy": 0.0, "occupancy_components": 0}  # a model config without the histogram
 DESC_FIELDS = ("r_max_factor", "r_min_factor", "n_r", "n_e", "n_a", "soft", "divisions", "n_basis")
 
 # Scales. "full" fits 60 minutes on the 2-core machine; "quick" a few minutes.
@@ -622,17 +623,15 @@ def run(args):
         red["width_factors"] = [picked]
     specs = [{"name": "mppca", "config": dict(red, features="mppca"), "parts": parts},
              {"name": "kmeans", "config": dict(red, features="kmeans", moments=0.0,
-                                               moment_components=0, occupancy=0.0,
-                                               occupancy_components=0),
+                                               moment_components=0, **NO_OCCUPANCY),
               "parts": parts}]
     if float(red.get("occupancy") or 0) > 0:  # ours without the occupancy histogram: the
         specs.insert(1, {"name": "mppca_moments",  # MPPCA features against k-means alone
-                         "config": dict(red, occupancy=0.0, occupancy_components=0),
+                         "config": dict(red, **NO_OCCUPANCY),
                          "parts": parts})
     if float(red.get("moments") or 0) > 0:  # the paper's feature alone beside ours
         specs.insert(1, {"name": "mppca_eq5", "config": dict(red, features="mppca", moments=0.0,
-                                                             moment_components=0, occupancy=0.0,
-                                                             occupancy_components=0,
+                                                             moment_components=0, **NO_OCCUPANCY,
                                                              width_factors=red_eq5_widths),
                          "parts": parts})
     at_ok = (CORE / "agarwal_triggs.py").is_file()
@@ -684,7 +683,7 @@ def run(args):
 
     # the sweeps vary the paper's descriptor and mixture: without the occupancy histogram (not in
     # the paper), which would carry much of the frame and flatten their curves
-    sweep_cfg = dict(dcfg, occupancy=0.0, occupancy_components=0)
+    sweep_cfg = dict(dcfg, **NO_OCCUPANCY)
     sweep_cfg.update({"width_factors": scale["red_width_factors"], "max_train_frames": 100_000,
                       "max_descriptors": 350_000, "em_samples": scale["red_em_samples"], "seed": 0})
     with T("D Figure 4 sweeps"):
@@ -846,7 +845,7 @@ def speed_stage(default, base_obs_path, red_info, train_obs, scale, root):
     feat, reg = [], []
     for o in d["obs"][:n]:
         t0 = time.perf_counter()
-        x = default._frame_features(o.descriptors, o.occupancy)[None]
+        x = default._frame_features(o.descriptors, default._occupancies([o]))[None]
         t1 = time.perf_counter()
         angles, root_pos, h = default._pose_of(x[None], [o])
         default.joint_positions(angles, root_pos, h)

@@ -112,6 +112,12 @@ def _pca_basis(Z: np.ndarray, mean: np.ndarray, n_components: int):
     return Vt[:m].T.astype(np.float32).astype(np.float64)
 
 
+def _centred_projection(Z: np.ndarray, mean: np.ndarray, basis) -> np.ndarray:
+    """Rows of ``Z`` centred on ``mean`` and projected on ``basis`` (None: not projected)."""
+    P = np.asarray(Z, dtype=np.float64) - mean
+    return P if basis is None else P @ basis
+
+
 def _map_arrays(prefix: str, mean, basis, scale) -> dict:
     """A centred, projected and scaled map's arrays in a model file (no basis: a 0 x 0 one)."""
     basis = np.zeros((0, 0)) if basis is None else basis
@@ -159,21 +165,17 @@ class MomentMap:
         S = np.asarray(S, dtype=np.float64)
         H, Z = S[:, :self.K], S[:, self.K:]
         self.mean_ = Z.mean(axis=0)
-        self.basis_ = _pca_basis(Z, self.mean_, self.n_components or 0)  # None: all of them
-        P = self._project(Z)
+        self.basis_ = _pca_basis(Z, self.mean_, self.n_components)  # None: all of them
+        P = _centred_projection(Z, self.mean_, self.basis_)
         norm_h = float(np.linalg.norm(H, axis=1).mean())
         norm_p = float(np.linalg.norm(P, axis=1).mean())
         self.scale_ = self.weight * norm_h / norm_p if norm_p > 0 else 0.0
         self.n_features_ = self.K + P.shape[1]
         return self
 
-    def _project(self, Z):
-        P = Z - self.mean_
-        return P if self.basis_ is None else P @ self.basis_
-
     def transform(self, S: np.ndarray) -> np.ndarray:
         S = np.asarray(S, dtype=np.float64)
-        P = self._project(S[:, self.K:])
+        P = _centred_projection(S[:, self.K:], self.mean_, self.basis_)
         P *= self.scale_
         return np.hstack([S[:, :self.K], P])
 
@@ -225,10 +227,7 @@ class OccupancyMap:
         return self
 
     def transform(self, O: np.ndarray) -> np.ndarray:
-        P = np.asarray(O, dtype=np.float64) - self.mean_
-        if self.basis_ is not None:
-            P = P @ self.basis_
-        return self.scale_ * P
+        return self.scale_ * _centred_projection(O, self.mean_, self.basis_)
 
     def to_arrays(self) -> dict:
         return _map_arrays("occupancy", self.mean_, self.basis_, self.scale_)
@@ -464,15 +463,14 @@ class PoseEstimator:
         return self._with_occupancy(X, occupancy)
 
     def _frame_features(self, descriptors, occupancy=None) -> np.ndarray:
-        """The feature vector of one frame (single-frame path)."""
+        """The feature vector of one frame (single-frame path); ``occupancy`` (1, N_FEATURES)
+        its histogram when the model uses it (:meth:`_occupancies` of the frame)."""
         if not self._moments:
             x = self.features_.transform_set(descriptors)  # eq. 5
         else:
             S = self.features_.transform_set(descriptors, moments=True)
             x = self.moment_map_.transform(S[None])[0]
-        if occupancy is None:
-            return self._with_occupancy(x[None], None)[0]
-        return self._with_occupancy(x[None], np.asarray(occupancy)[None])[0]
+        return self._with_occupancy(x[None], occupancy)[0]
 
     def _with_occupancy(self, X, occupancy):
         if not self._occupancy:
@@ -673,13 +671,8 @@ class PoseEstimator:
         joints. ``joint_positions(angles, root, height)[0]`` are :meth:`predict`'s joints."""
         self._check_fitted()
         obs = self.describer(grid, turns=self.turns)
-        occ = [None] * (1 + len(obs.turned))
-        if self._occupancy:
-            from .occupancy import turn_occupancy
-
-            occ = [turn_occupancy(obs.occupancy, k) for k in TURNS[self.turns]]
-        X = np.stack([self._frame_features(d, o)  # one frame per hypothesis
-                      for d, o in zip((obs.descriptors,) + obs.turned, occ)])
+        X = np.stack([self._frame_features(d, self._occupancies([obs], k))  # one per hypothesis
+                      for d, k in zip((obs.descriptors,) + obs.turned, TURNS[self.turns])])
         angles, root, scale = self._pose_of(X[:, None], [obs])
         return angles[0], root[0], scale[0]
 
