@@ -3,7 +3,7 @@
 VENV ?= .venv
 STAMP := $(VENV)/.voxpose-installed
 
-.PHONY: demo test setup bench dataset model experiments experiments-quick clean-venv
+.PHONY: demo test setup bench dataset model model-accurate experiments experiments-quick clean-venv
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh scripts/build_msgs.sh $(wildcard msgs_schema/msg/*.msg)
 	bash scripts/bootstrap.sh $(VENV)
@@ -29,11 +29,19 @@ dataset: $(STAMP)
 
 # Re-create the bundled default model from the vendored motion capture: the split's training
 # trials, each also turned 7 times (208 bags; the split's own 3 copies are build/dataset).
-model: $(STAMP)
-	$(VENV)/bin/python -m voxpose_core.dataset --split experiments/split.yaml --side train \
-	  --yaw-copies 7 --out build/dataset_model
+model: build/dataset_model/.complete
 	$(VENV)/bin/voxpose train --bag build/dataset_model/train/*.mcap \
 	  --config experiments/default_model.yaml --out voxpose_core/data/models/default.npz
+
+# The more accurate, slower bundled model, from the same bags.
+model-accurate: build/dataset_model/.complete
+	$(VENV)/bin/voxpose train --bag build/dataset_model/train/*.mcap \
+	  --config experiments/accurate_model.yaml --out voxpose_core/data/models/accurate.npz
+
+build/dataset_model/.complete: $(STAMP) experiments/split.yaml
+	$(VENV)/bin/python -m voxpose_core.dataset --split experiments/split.yaml --side train \
+	  --yaw-copies 7 --out build/dataset_model
+	touch $@
 
 # Every table and figure of docs/EXPERIMENTS.md (<= 60 min; cached in build/experiments/cache).
 experiments: $(STAMP)

@@ -117,7 +117,7 @@ def main(argv=None) -> int:
     ap.add_argument("--carve-whole", action="store_true", help="the carver's "
                     "carve_on_arrival off: each frame carved once complete")
     ap.add_argument("--model", default=None, help="the estimator's model file (default: the "
-                    "bundled one; voxpose_core/data/models/fast.npz: the faster one)")
+                    "bundled one; voxpose_core/data/models/accurate.npz: the slower, more accurate one)")
     ap.add_argument("--pin", action="store_true", help="the estimator alone on the last CPU, "
                     "the carver and the cameras on the others (voxpose launch's cpus)")
     return bench(ap.parse_args(argv))

@@ -6,8 +6,8 @@
 estimator:
   ros__parameters:
     model: ""               # a model file (.npz); empty: the bundled default model
-                            # (bundled too: voxpose_core/data/models/fast.npz, voxels -> pose
-                            # ~7.5 against ~12 ms, 0.25 deg less accurate; kmeans.npz, the baseline)
+                            # (bundled too: voxpose_core/data/models/accurate.npz, 0.1 deg more
+                            # accurate, voxels -> pose ~1.4 times slower; kmeans.npz, the baseline)
     queue_depth: 16         # grids waiting; when full the oldest is skipped (counted): absorbs
                             # the carver's start-up burst (0.3-0.4 s) without a loss
     reliability: reliable   # or best_effort, for a best-effort carver

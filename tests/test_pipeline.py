@@ -286,11 +286,12 @@ def test_bundled_default_was_trained_as_documented():
     assert est.n_train_ == 24952
 
 
-@pytest.mark.parametrize("name", ["kmeans", "fast"])
+@pytest.mark.parametrize("name", ["kmeans", "accurate"])
 def test_bundled_alternative_models_load_and_estimate(bags, name):
     """The other bundled models (docs/RESULTS.md) are valid model files: k-means features, and
-    the faster MPPCA model (5 latent dimensions, 150 basis voxels; experiments/fast_model.yaml,
-    whose settings it was trained with)."""
+    the more accurate MPPCA model (10 latent dimensions, 200 basis voxels;
+    experiments/accurate_model.yaml, whose settings it was trained with, on the default's
+    24,952 frames)."""
     from voxpose_core.carve import carve_bag
     from voxpose_core.kmeans_features import KMeansFeatures
     from voxpose_core.mppca import MPPCA
@@ -300,9 +301,10 @@ def test_bundled_alternative_models_load_and_estimate(bags, name):
     if name == "kmeans":
         assert isinstance(est.features_, KMeansFeatures) and est.config.features == "kmeans"
     else:
-        assert isinstance(est.features_, MPPCA) and est.features_.n_latent == 5
+        assert isinstance(est.features_, MPPCA) and est.features_.n_latent == 10
+        assert est.config.n_basis == 200 and est.n_train_ == 24952
         repo = Path(__file__).resolve().parents[1]
-        assert est.config == load_config_file(repo / "experiments" / "fast_model.yaml")
+        assert est.config == load_config_file(repo / "experiments" / "accurate_model.yaml")
     g = carve_bag(str(bags["t"]))["grids"][0]
     angles, joints = est.predict(g)
     assert angles.shape == (42,) and joints.shape == (14, 3) and np.isfinite(joints).all()
