@@ -103,16 +103,16 @@ def test_obs_cache_keeps_the_turned_descriptors(tmp_path):
     from pathlib import Path
 
     from experiments.run import DESC_FIELDS, grids_job, load_grids, load_obs, obs_job
-    from voxpose_core.pipeline import EstimatorConfig, PoseEstimator
+    from voxpose_core.pipeline import PoseEstimator
 
     bag = str(Path(__file__).resolve().parents[1] / "bags" / "demo_09_12.mcap")
-    cfg = EstimatorConfig()
+    est = PoseEstimator.load().set_turns(2)
+    cfg = est.config  # the bundled model's descriptor settings (its basis voxels, its bins)
     desc = dict({k: getattr(cfg, k) for k in DESC_FIELDS}, turns=2)
     carve = {"divisions": 60.0, "min_views": None, "blank": None}
     path = obs_job((bag, carve, 50, desc, str(tmp_path)))
     d = load_obs(path)
     assert len(d["obs"]) == 6 and all(len(o.turned) == 1 for o in d["obs"])
-    est = PoseEstimator.load().set_turns(2)
     a_cache, _ = est.predict_observations(d["obs"])
     grids, _ = load_grids(grids_job((bag, carve, 50, str(tmp_path))))
     for g, a in zip(grids, a_cache):  # the cache holds float32 descriptors: near, not equal
