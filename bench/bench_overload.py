@@ -5,7 +5,7 @@ receiving ``/voxels``, ``/joint_states``, ``/voxpose/status`` and ``/diagnostics
 phased synthetic cameras (this script with ``--publish``: the bundled bag's silhouettes,
 pre-decoded and looped, 6 x 640x480 mono8, stamped with the wall clock at sending), by default
 30 Hz for 20 s, 90 Hz for 30 s, 30 Hz for 20 s. The estimator runs with its default
-``queue_depth: 16`` (up to 16 grids wait; when full the oldest is skipped, counted; ``--queue-depth``). No sleep is
+``queue_depth: 32`` (up to 32 grids wait; when full the oldest is skipped, counted; ``--queue-depth``). No sleep is
 added anywhere: on this machine the estimator needs ~10-20 ms a frame on a shared core.
 
 Printed per phase: frames sent, carved and estimated; the carver's drops and the estimator's
@@ -193,8 +193,8 @@ def main(argv=None) -> int:
     ap.add_argument("--phases", default="30:20,90:30,30:20",
                     help="rate:seconds of each phase, comma-separated")
     ap.add_argument("--frames", type=int, default=30, help="distinct frames, looped")
-    ap.add_argument("--queue-depth", type=int, default=16,
-                    help="the estimator's mailbox (16, the node's default)")
+    ap.add_argument("--queue-depth", type=int, default=32,
+                    help="the estimator's mailbox (32, the node's default)")
     ap.add_argument("--status-period", type=float, default=0.2,
                     help="the nodes' status/diagnostics period, s (the counters are read at "
                          "the phase boundaries to this precision)")

@@ -4,7 +4,7 @@ estimator over DDS.
 Four processes: the synthetic camera publisher of ``bench_carver_node.py --publish`` (the
 bundled bag's silhouettes, pre-decoded, looped, stamped with the wall-clock time of sending:
 the capture stamp), the carver node (rig from a file), the estimator node (its default
-``queue_depth: 16``: under overload the newest grids wait, the oldest are skipped) and this process, which
+``queue_depth: 32``: under overload the newest grids wait, the oldest are skipped) and this process, which
 receives ``/joint_states``, ``/voxels`` and ``/voxpose/status``. Printed: frames sent, carved
 and estimated, lost (with where: dropped by the carver, skipped by the estimator, lost on the
 wire), latency from the capture stamp to the receipt of the JointState (median, p99; all
@@ -107,8 +107,8 @@ def main(argv=None) -> int:
     ap.add_argument("seconds", type=float, nargs="?", default=60.0)
     ap.add_argument("--rate", type=float, default=30.0)
     ap.add_argument("--frames", type=int, default=30, help="distinct frames, looped")
-    ap.add_argument("--queue-depth", type=int, default=16,
-                    help="the estimator's mailbox (16, the node's default)")
+    ap.add_argument("--queue-depth", type=int, default=32,
+                    help="the estimator's mailbox (32, the node's default)")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds left out of the "
                     "steady-state latency")
     ap.add_argument("--bag", default=str(DEMO))

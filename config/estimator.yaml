@@ -8,8 +8,8 @@ estimator:
     model: ""               # a model file (.npz); empty: the bundled default model
                             # (bundled too: voxpose_core/data/models/accurate.npz, 0.1 deg more
                             # accurate, voxels -> pose ~1.4 times slower; kmeans.npz, the baseline)
-    queue_depth: 16         # grids waiting; when full the oldest is skipped (counted): absorbs
-                            # the carver's start-up burst (0.3-0.4 s) without a loss
+    queue_depth: 32         # grids waiting; when full the oldest is skipped (counted): absorbs
+                            # the carver's start-up burst (0.3-0.6 s measured) without a loss
     reliability: reliable   # or best_effort, for a best-effort carver
     status_period: 1.0      # seconds between /voxpose/status messages
     summary_period: 10.0    # seconds between summary log lines (0: only at shutdown)

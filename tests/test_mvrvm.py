@@ -366,3 +366,29 @@ def test_candidate_subset_keeps_every_example_in_the_likelihood():
         MVRVM(max_candidates=0).fit(X, Y)
     with pytest.raises(ValueError):
         MVRVM(rtol=-1.0).fit(X, Y)
+
+
+def test_float32_exact_relevance_vectors_take_float32_products():
+    """design(): relevance vectors that float32 holds exactly (a model file's, with moments or
+    the occupancy histogram) give the cross products in float32, within float32 round-off of
+    the float64 kernel (eq. 3); any others stay on the float64 path, to the last bit."""
+    import copy
+
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(300, 40))
+    Y = np.stack([np.sin(X[:, 0]), np.cos(X[:, 1]), X[:, 2] * X[:, 3]], 1)
+    m = MVRVM(width=6.0).fit(X, Y)
+    Xt = X[:20] + rng.normal(scale=0.3, size=(20, 40))
+    assert m.relevance_X_.dtype == np.float64
+    assert not np.array_equal(m.relevance_X_.astype(np.float32), m.relevance_X_)
+    np.testing.assert_array_equal(m.design(Xt), mv.design_matrix(Xt, m.relevance_X_, m.width_))
+    assert m.__dict__["_rv_sq"][2] is None  # the float64 path
+    r = copy.deepcopy(m)
+    r.relevance_X_ = m.relevance_X_.astype(np.float32).astype(np.float64)
+    P = r.design(Xt)
+    assert r.__dict__["_rv_sq"][2] is not None  # the float32 path
+    P64 = mv.design_matrix(Xt, r.relevance_X_, r.width_)
+    assert np.abs(P - P64).max() < 1e-5 and not np.array_equal(P, P64)
+    np.testing.assert_allclose(r.predict(Xt), P64 @ r.weights_.T, rtol=0, atol=1e-4)
+    # one row at a time (the live path) agrees with the batch
+    np.testing.assert_allclose(np.vstack([r.design(x[None]) for x in Xt]), P, rtol=0, atol=1e-5)

@@ -123,11 +123,11 @@ def test_occupancy_model_round_trips_and_paths_agree(bags, tmp_path, components)
             a0, j0 = est.predict_observations(obs)
             assert np.array_equal(a0, a1) and np.array_equal(j0, j1)
         for g, a in zip(grids[:4], a1):
-            np.testing.assert_allclose(again.predict(g)[0], a, rtol=0, atol=1e-6)
+            np.testing.assert_allclose(again.predict(g)[0], a, rtol=0, atol=1e-5)
     # the reference path agrees with the fast one
     again.set_turns(1)
     np.testing.assert_allclose(again.predict(grids[0], method="reference")[0],
-                               again.predict(grids[0])[0], rtol=0, atol=1e-6)
+                               again.predict(grids[0])[0], rtol=0, atol=1e-5)
     bad = damaged_copy(path, tmp_path / "bad.npz", lambda a: a.pop("occupancy_scale"))
     with pytest.raises(ModelError, match="occupancy_scale"):
         PoseEstimator.load(bad)

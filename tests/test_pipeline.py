@@ -166,10 +166,11 @@ def test_fast_paths_equal_the_reference_on_the_bundled_model(bags):
         np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-6)
         a, j = est.predict(g)
         a_ref, j_ref = est.predict(g, method="reference")
-        np.testing.assert_allclose(a, a_ref, rtol=0, atol=1e-6)
+        # 1e-5 rad: the relevance vectors' float32 products (mvrvm.design) round per path
+        np.testing.assert_allclose(a, a_ref, rtol=0, atol=1e-5)
         np.testing.assert_allclose(j, j_ref, rtol=0, atol=1e-6)
         a_batch, j_batch = est.predict_observations([ref])
-        np.testing.assert_allclose(a, a_batch[0], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(a, a_batch[0], rtol=0, atol=1e-5)
     # the basis described in blocks on threads (the live node's default): the same bit for bit
     threaded = PoseEstimator.load().set_threads(3)
     for g in grids[::7]:
@@ -245,7 +246,7 @@ def test_turns_batch_path_equals_the_single_frame_path(bags, turns):
     assert len(grids) == len(a_batch)
     for g, a, j in zip(grids, a_batch, j_batch):
         a1, j1 = est.predict(g)
-        np.testing.assert_allclose(a1, a, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(a1, a, rtol=0, atol=1e-5)
         np.testing.assert_allclose(j1, j, rtol=0, atol=1e-6)
     one = PoseEstimator.load()
     a0, _ = one.predict_observations(observe_bag(bags["t"], one.config).observations)
@@ -339,7 +340,9 @@ def test_moments_model_round_trips_and_paths_agree(bags, tmp_path, components):
     assert np.array_equal(a1, a2) and np.array_equal(j1, j2)
     grid = carve_bag(str(bags["t"]))["grids"][0]
     a3, _ = again.predict(grid)
-    np.testing.assert_allclose(a3, a1[0], rtol=0, atol=1e-9)
+    # the relevance vectors' products are float32 (mvrvm.design): one row (GEMV) and a batch
+    # (GEMM) round apart, ~1e-6 rad
+    np.testing.assert_allclose(a3, a1[0], rtol=0, atol=1e-5)
     bad = damaged_copy(path, tmp_path / "bad.npz",
                        lambda a: a.update(moments_mean=a["moments_mean"][:-1]))
     with pytest.raises(ModelError, match="moment arrays disagree"):

@@ -732,9 +732,20 @@ class MVRVM:
             return self._phi(X, self.relevance_X_, True)
         cache = self.__dict__.get("_rv_sq")
         if cache is None or cache[0] is not self.relevance_X_:
-            cache = (self.relevance_X_, (self.relevance_X_ ** 2).sum(1))
+            R = self.relevance_X_
+            R32 = R.astype(np.float32)
+            # float32-exact relevance vectors (what a model file with moments or the occupancy
+            # histogram keeps, and what such a fit rounds them to) give the cross products in
+            # float32 too: half the memory streamed per frame, the bulk of a large model
+            R32 = R32 if np.array_equal(R32, R) else None
+            cache = (R, (R ** 2).sum(1), R32)
             self.__dict__["_rv_sq"] = cache  # the relevance vectors' norms, once per model
-        d2 = squared_distances(X, self.relevance_X_, cache[1])
+        if cache[2] is not None:
+            x_sq = np.einsum("nd,nd->n", X, X)
+            d2 = x_sq[:, None] + cache[1][None, :] - 2.0 * (X.astype(np.float32) @ cache[2].T)
+            np.maximum(d2, 0.0, out=d2)
+        else:
+            d2 = squared_distances(X, self.relevance_X_, cache[1])
         K = np.exp(-d2 / (2.0 * self.width_ * self.width_))
         return np.concatenate([np.ones((len(K), 1)), K], axis=1)
 

@@ -9,9 +9,10 @@ grid's header stamp, the capture stamp.
 
 Overload: a frame takes ~10-12 ms, cameras come at 30 Hz, but the carver's first frame with a
 subject builds its tables (~0.2-0.35 s), after which it sends the frames that waited in a burst.
-The subscription callback only puts the message in a mailbox of ``queue_depth`` slots (default 16:
-a burst of ~0.5 s at 30 Hz is absorbed; measured, 1 and 4 slots lose 8 and 4 frames of a 60 s
-run to that start-up burst, 8 slots none in 60 s but 1 in a 10-min soak, 16 none in 10 min;
+The subscription callback only puts the message in a mailbox of ``queue_depth`` slots (default 32:
+a burst of ~1 s at 30 Hz is absorbed; measured, 1 and 4 slots lose 8 and 4 frames of a 60 s
+run to that start-up burst, 8 slots none in 60 s but 1 in a 10-min soak, 16 none in 10 min but
+1 in a 60 s run on a slow hour of the ninth session, whose start-up burst lasted 0.6 s;
 ``bench/bench_pipeline_live.py``, ``bench/bench_soak.py``) and a worker thread
 estimates what is there, so the executor keeps taking messages while a frame is estimated and
 every message that is pushed out of the mailbox unestimated is counted (``skipped``). The worker
@@ -83,7 +84,7 @@ VOXEL_GRID_TYPE = "voxpose_msgs/msg/VoxelGrid"
 
 DEFAULTS = {
     "model": "",
-    "queue_depth": 16,
+    "queue_depth": 32,
     "reliability": "reliable",
     "status_period": 1.0,
     "summary_period": 10.0,
