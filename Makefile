@@ -38,7 +38,7 @@ model-accurate: build/dataset_model/.complete
 	$(VENV)/bin/voxpose train --bag build/dataset_model/train/*.mcap \
 	  --config experiments/accurate_model.yaml --out voxpose_core/data/models/accurate.npz
 
-build/dataset_model/.complete: $(STAMP) experiments/split.yaml
+build/dataset_model/.complete: experiments/split.yaml | $(STAMP)
 	$(VENV)/bin/python -m voxpose_core.dataset --split experiments/split.yaml --side train \
 	  --yaw-copies 7 --out build/dataset_model
 	touch $@

@@ -193,8 +193,10 @@ def main(argv=None) -> int:
     ap.add_argument("--phases", default="30:20,90:30,30:20",
                     help="rate:seconds of each phase, comma-separated")
     ap.add_argument("--frames", type=int, default=30, help="distinct frames, looped")
-    ap.add_argument("--queue-depth", type=int, default=32,
-                    help="the estimator's mailbox (32, the node's default)")
+    from voxpose_ros.estimator import DEFAULTS
+
+    ap.add_argument("--queue-depth", type=int, default=DEFAULTS["queue_depth"],
+                    help=f"the estimator's mailbox ({DEFAULTS['queue_depth']}, the node's default)")
     ap.add_argument("--status-period", type=float, default=0.2,
                     help="the nodes' status/diagnostics period, s (the counters are read at "
                          "the phase boundaries to this precision)")

@@ -107,8 +107,10 @@ def main(argv=None) -> int:
     ap.add_argument("seconds", type=float, nargs="?", default=60.0)
     ap.add_argument("--rate", type=float, default=30.0)
     ap.add_argument("--frames", type=int, default=30, help="distinct frames, looped")
-    ap.add_argument("--queue-depth", type=int, default=32,
-                    help="the estimator's mailbox (32, the node's default)")
+    from voxpose_ros.estimator import DEFAULTS
+
+    ap.add_argument("--queue-depth", type=int, default=DEFAULTS["queue_depth"],
+                    help=f"the estimator's mailbox ({DEFAULTS['queue_depth']}, the node's default)")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds left out of the "
                     "steady-state latency")
     ap.add_argument("--bag", default=str(DEMO))

@@ -188,8 +188,10 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=30.0)
     ap.add_argument("--frames", type=int, default=30, help="distinct frames, looped")
-    ap.add_argument("--queue-depth", type=int, default=32,
-                    help="the estimator's mailbox (32, the node's default)")
+    from voxpose_ros.estimator import DEFAULTS
+
+    ap.add_argument("--queue-depth", type=int, default=DEFAULTS["queue_depth"],
+                    help=f"the estimator's mailbox ({DEFAULTS['queue_depth']}, the node's default)")
     ap.add_argument("--bin", type=float, default=60.0, help="seconds per reported time bin")
     ap.add_argument("--warmup", type=float, default=60.0,
                     help="seconds left out of the memory growth")

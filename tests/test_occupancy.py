@@ -122,7 +122,7 @@ def test_occupancy_model_round_trips_and_paths_agree(bags, tmp_path, components)
         if turns == 1:
             a0, j0 = est.predict_observations(obs)
             assert np.array_equal(a0, a1) and np.array_equal(j0, j1)
-        for g, a in zip(grids[:4], a1):
+        for g, a in zip(grids[:4], a1):  # 1e-5 rad: float32 relevance-vector products
             np.testing.assert_allclose(again.predict(g)[0], a, rtol=0, atol=1e-5)
     # the reference path agrees with the fast one
     again.set_turns(1)

@@ -245,7 +245,7 @@ def test_turns_batch_path_equals_the_single_frame_path(bags, turns):
     grids = carve_bag(str(bags["t"]))["grids"]
     assert len(grids) == len(a_batch)
     for g, a, j in zip(grids, a_batch, j_batch):
-        a1, j1 = est.predict(g)
+        a1, j1 = est.predict(g)  # 1e-5 rad: float32 relevance-vector products, GEMV / GEMM
         np.testing.assert_allclose(a1, a, rtol=0, atol=1e-5)
         np.testing.assert_allclose(j1, j, rtol=0, atol=1e-6)
     one = PoseEstimator.load()

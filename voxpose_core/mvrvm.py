@@ -73,12 +73,16 @@ def squared_distances(A, B, B_sq=None):
     """Squared Euclidean distances, ``A (n, d)``, ``B (m, d)`` -> ``(n, m)``, clipped >= 0.
 
     ``B_sq (m,)``, the squared norms of B's rows, may be passed when B is fixed (the relevance
-    vectors at prediction time)."""
+    vectors at prediction time). A float32 ``B`` gives the cross products ``A B^T`` in float32
+    (half the memory streamed; the norms and the result stay float64); any other B is float64."""
     A = np.asarray(A, dtype=float)
-    B = np.asarray(B, dtype=float)
+    B = np.asarray(B)
+    if B.dtype != np.float32:
+        B = B.astype(float, copy=False)
     if B_sq is None:
-        B_sq = (B * B).sum(1)
-    d2 = (A * A).sum(1)[:, None] + B_sq[None, :] - 2.0 * (A @ B.T)
+        Bd = B.astype(float, copy=False)
+        B_sq = (Bd * Bd).sum(1)
+    d2 = (A * A).sum(1)[:, None] + B_sq[None, :] - 2.0 * (A.astype(B.dtype, copy=False) @ B.T)
     return np.maximum(d2, 0.0)
 
 
@@ -740,12 +744,8 @@ class MVRVM:
             R32 = R32 if np.array_equal(R32, R) else None
             cache = (R, (R ** 2).sum(1), R32)
             self.__dict__["_rv_sq"] = cache  # the relevance vectors' norms, once per model
-        if cache[2] is not None:
-            x_sq = np.einsum("nd,nd->n", X, X)
-            d2 = x_sq[:, None] + cache[1][None, :] - 2.0 * (X.astype(np.float32) @ cache[2].T)
-            np.maximum(d2, 0.0, out=d2)
-        else:
-            d2 = squared_distances(X, self.relevance_X_, cache[1])
+        R32 = cache[2]
+        d2 = squared_distances(X, cache[0] if R32 is None else R32, cache[1])
         K = np.exp(-d2 / (2.0 * self.width_ * self.width_))
         return np.concatenate([np.ones((len(K), 1)), K], axis=1)
 
