@@ -760,6 +760,10 @@ class BagReader:
             raise self._fail(f"no '{names.RIG_ATTACHMENT}' attachment")
         return self._rig_text
 
+    def has_rig(self) -> bool:
+        """Whether the bag carries a ``rig.yaml`` attachment."""
+        return self._rig_text is not None
+
     def rig(self):
         """The attached rig, parsed and validated (``voxpose_core.rig.rig_from_yaml_text``)."""
         if self._rig is None:

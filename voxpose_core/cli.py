@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--turns", type=int, default=0, choices=(0, 1, 2, 4),
                        help="quarter-turn hypotheses averaged per frame (1, 2, 4; default 0: "
                        "the model's, 1 for the bundled one); 2 and 4 are more accurate, slower")
+        e.add_argument("--recarve", default="auto", choices=("auto", "always", "never"),
+                       help="carve each grid again through the model's training rig: auto "
+                       "(default) when the bag's rig has more cameras than that rig")
     parsers["estimate"].add_argument("--out", required=True)
     parsers["evaluate"].add_argument("--json", action="store_true", help="print one JSON object")
 

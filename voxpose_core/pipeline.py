@@ -370,6 +370,10 @@ class PoseEstimator:
     width_ : float, the kernel width chosen by validation
     height_ratio_ : float, true subject height over the carved height h (learned)
     validation_ : list of dict, the width search
+    reference_rig_ : Rig or None, the rig the training frames were carved with (set by
+        :func:`train_from_bags` when every training bag has the same rig; kept in the model
+        file). Frames of a rig with more cameras are re-carved through it (:meth:`set_recarve`,
+        :mod:`voxpose_core.recarve`).
     """
 
     def __init__(self, config: EstimatorConfig | None = None):
@@ -377,6 +381,7 @@ class PoseEstimator:
         self.config.check()
         self._describer = None
         self._template = None
+        self.reference_rig_ = None
 
     # ---- stages
     @property
@@ -599,6 +604,29 @@ class PoseEstimator:
         self._turns = n or None
         return self
 
+    @property
+    def recarve(self) -> str:
+        """When frames are re-carved through :attr:`reference_rig_` (``auto``, ``always``,
+        ``never``; :func:`voxpose_core.recarve.should_recarve`). Default ``auto``."""
+        return getattr(self, "_recarve", None) or "auto"
+
+    def set_recarve(self, policy) -> "PoseEstimator":
+        """``auto`` (the default; None or empty too): frames carved by a rig with more cameras
+        than the model's reference rig are carved again through it, so that the hull is the kind
+        the model was trained on; ``always``; ``never``."""
+        from .recarve import check_policy
+
+        self._recarve = check_policy(policy or "auto")
+        return self
+
+    def recarver_for(self, rig):
+        """A :class:`~voxpose_core.recarve.ReferenceRecarver` for frames carved by ``rig``
+        (None: unknown), or None when they are estimated as carved."""
+        from .recarve import ReferenceRecarver, should_recarve
+
+        ref = getattr(self, "reference_rig_", None)
+        return ReferenceRecarver(ref) if should_recarve(rig, ref, self.recarve) else None
+
     def predict_observations(self, observations):
         """Angles (N, 42) and joint positions (N, 14, 3) of many frames (their ``turned``
         descriptors too: :meth:`set_turns`)."""
@@ -733,6 +761,10 @@ class PoseEstimator:
         t = self.template()
         arrays.update({"template_names": np.array(t.names), "template_parents": t.parents,
                        "template_offsets": t.offsets})
+        if getattr(self, "reference_rig_", None) is not None:
+            from .rig import rig_to_yaml_text
+
+            arrays["reference_rig"] = np.array(rig_to_yaml_text(self.reference_rig_))
         from .outputs import atomic_output
 
         path = Path(path)
@@ -788,6 +820,11 @@ class PoseEstimator:
                 est.occupancy_map_ = OccupancyMap.from_arrays(a, cfg)
             read_regression(est, a)
             est.height_ratio_ = float(a["height_ratio"])
+            if "reference_rig" in a:  # optional: models trained before it was recorded
+                from .rig import rig_from_yaml_text
+
+                est.reference_rig_ = rig_from_yaml_text(str(a["reference_rig"]),
+                                                        source=f"{path}: reference_rig")
         except Exception as exc:
             raise model_read_error(path, exc) from None
         M = est.pose_pca_.n_components_
@@ -1049,11 +1086,16 @@ class BagObservations:
     gt_joints: np.ndarray | None
     carve_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     describe_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rig: object = None        # the bag's rig (its attachment), None when it has none
+    recarved: bool = False    # every grid carved again through a reference rig
 
 
-def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1) -> BagObservations:
+def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1,
+                recarver_for=None) -> BagObservations:
     """Carve (or read ``/voxels`` of) every frame of a bag and describe it (``turns``: with
-    the quarter-turn hypotheses, :meth:`Describer.__call__`)."""
+    the quarter-turn hypotheses, :meth:`Describer.__call__`). ``recarver_for(rig)``: a
+    callable giving a re-carver of the grids for the bag's rig, or None
+    (:meth:`PoseEstimator.recarver_for`); its time counts as carving."""
     from .bag import BagReader
     from .carve import AdaptiveCarver
     from .rig import capture_volume
@@ -1062,6 +1104,8 @@ def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1) -
     reader = BagReader(str(path), require_rig=False)
     topics = reader.topics()
     stamps, obs, angles, joints, tc, td = [], [], [], [], [], []
+    rig = reader.rig() if reader.has_rig() else None
+    recarver = recarver_for(rig) if recarver_for is not None else None
     if any(t.endswith("/silhouette") for t in topics):
         rig = reader.rig()
         carver = AdaptiveCarver(list(rig), capture_volume(rig), divisions=config.divisions,
@@ -1072,9 +1116,11 @@ def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1) -
                 continue  # an incomplete frame (k-of-n is the live carver's business)
             t0 = time.perf_counter()
             grid = carver.carve([fr.silhouettes[c.name] for c in rig])
-            t1 = time.perf_counter()
             if grid.count == 0:
                 continue
+            if recarver is not None:
+                grid = recarver(grid)
+            t1 = time.perf_counter()
             obs.append(describer(grid, turns=turns))
             t2 = time.perf_counter()
             tc.append(1e3 * (t1 - t0))
@@ -1089,6 +1135,8 @@ def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1) -
             gt = dict(zip(s.tolist(), a))
         for stamp, grid in reader.voxel_grids(names.VOXELS_TOPIC):
             t1 = time.perf_counter()
+            if recarver is not None and grid.count:
+                grid = recarver(grid)
             obs.append(describer(grid, turns=turns))
             td.append(1e3 * (time.perf_counter() - t1))
             stamps.append(stamp)
@@ -1101,7 +1149,8 @@ def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1) -
     return BagObservations(str(path), np.asarray(stamps, dtype=np.int64), obs,
                            np.stack(angles) if has_a else None,
                            np.stack(joints) if has_j else None,
-                           np.asarray(tc), np.asarray(td))
+                           np.asarray(tc), np.asarray(td), rig=rig,
+                           recarved=recarver is not None)
 
 
 def _observe_job(args):
@@ -1165,10 +1214,24 @@ def train_from_bags(paths, config: EstimatorConfig, log=print) -> PoseEstimator:
         f"{time.perf_counter() - t0:.0f} s")
     if not obs:
         raise VoxposeError("no frames to train on")
+    ref = common_rig([b.rig for b in bags])
     est = PoseEstimator(config).fit(obs, np.concatenate(angles), np.concatenate(roots),
                                     np.concatenate(heights), np.concatenate(groups), log=log)
+    est.reference_rig_ = ref
+    log(f"  reference rig: {len(ref)} cameras" if ref is not None else
+        "  reference rig: none (the training bags' rigs differ): frames are never re-carved")
     est.train_seconds_ = time.perf_counter() - t0
     return est
+
+
+def common_rig(rigs):
+    """The rig every one of ``rigs`` is (to 1e-9), or None (one missing, or they differ)."""
+    rigs = list(rigs)
+    if not rigs or any(r is None for r in rigs):
+        return None
+    first = rigs[0]
+    same = all(len(r) == len(first) and r.allclose(first) for r in rigs[1:])
+    return first if same else None
 
 
 def load_config_file(path) -> EstimatorConfig:
@@ -1200,7 +1263,7 @@ def run_train(args) -> int:
 def estimate_bag(est: PoseEstimator, path):
     """Run the estimator over a bag: (BagObservations, angles (F,42), joints (F,14,3), seconds)."""
     t0 = time.perf_counter()
-    b = observe_bag(path, est.config, turns=est.turns)
+    b = observe_bag(path, est.config, turns=est.turns, recarver_for=est.recarver_for)
     if not b.observations:
         raise VoxposeError(f"{path}: no frames could be carved")
     t1 = time.perf_counter()
@@ -1214,6 +1277,7 @@ def run_estimate(args) -> int:
     from .outputs import atomic_output, check_output
 
     est = PoseEstimator.load(args.model).set_turns(getattr(args, "turns", 0))
+    est.set_recarve(getattr(args, "recarve", None))
     out = check_output(args.out)
     b, angles, joints, t = estimate_bag(est, args.bag)
     with atomic_output(out) as tmp, BagWriter(str(tmp), name=out) as w:
@@ -1246,6 +1310,7 @@ def evaluate(est: PoseEstimator, path) -> dict:
 
 def run_evaluate(args) -> int:
     est = PoseEstimator.load(args.model).set_turns(getattr(args, "turns", 0))
+    est.set_recarve(getattr(args, "recarve", None))
     r = evaluate(est, args.bag)
     if args.json:
         keys = ("frames", "mean_rms_deg", "per_joint_rms_deg", "heading_rms_deg",
