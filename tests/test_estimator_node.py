@@ -158,6 +158,41 @@ def test_every_grid_one_joint_state_equal_to_offline(voxel_bag, offline, probe, 
     assert f"received {N_FRAMES} grids, published {N_FRAMES}, skipped 0" in log
 
 
+def test_a_rig_with_more_cameras_is_recarved(voxel_bag, grids, probe, tmp_path):
+    """``rig_file`` names an 8-camera rig (more than the bundled model's 6): every grid is
+    carved again through the model's reference rig before it is estimated, exactly as
+    ``ReferenceRecarver`` then ``predict`` do offline; the status says so."""
+    from voxpose_core.recarve import ReferenceRecarver
+    from voxpose_core.rig import save_rig
+
+    model = PoseEstimator.load()
+    rc = ReferenceRecarver(model.reference_rig_)
+    expected = {s: model.predict(rc(g))[0] for s, g in grids}
+    plain = {s: model.predict(g)[0] for s, g in grids}
+    save_rig(circular_rig(8), tmp_path / "rig8.yaml")
+    est = start_estimator(tmp_path, "queue_depth:=100", f"rig_file:={tmp_path / 'rig8.yaml'}")
+    try:
+        wait_ready(probe, est)
+        r = subprocess.run([sys.executable, "-m", "voxpose_ros.player", "--ros-args",
+                            "-p", f"bag:={voxel_bag}", "-p", "rate:=2.0",
+                            "-p", f"topics:=[{names.VOXELS_TOPIC}]",
+                            "-p", "wait_for_subscribers:=1", "-p", "wait_timeout:=20.0"],
+                           env=node_env(tmp_path), capture_output=True, text=True, timeout=60,
+                           cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        js = probe.got[names.JOINT_STATES_TOPIC]
+        probe.wait_for(lambda: len(js) >= N_FRAMES, timeout=40, what=f"{N_FRAMES} joint states")
+        status = probe.status()
+    finally:
+        log = stop(est, tmp_path)
+    assert status["recarve"] is True
+    assert "re-carving every grid through the model's 6-camera training rig" in log
+    for m in js:
+        np.testing.assert_allclose(m.position, expected[stamp_of(m)], rtol=0, atol=1e-6)
+    # and the re-carve did change the estimate (a 6-camera hull re-carved gains a little)
+    assert max(np.abs(expected[s] - plain[s]).max() for s in expected) > 1e-4
+
+
 def _bad_grids(good_msg):
     """Malformed copies of a good message, and the field each error must name."""
     import copy
@@ -256,7 +291,10 @@ def test_missing_or_damaged_model_one_line_exit_2(tmp_path, content, problem):
 
 
 @pytest.mark.parametrize("param, problem", [("turns:=3", "parameter 'turns'"),
-                                            ("threads:=0", "parameter 'threads'")])
+                                            ("threads:=0", "parameter 'threads'"),
+                                            ("recarve:=sometimes", "parameter 'recarve'"),
+                                            ("rig_file:=/no/such/rig.yaml",
+                                             "parameter 'rig_file'")])
 def test_bad_turns_or_threads_one_line_exit_2(tmp_path, param, problem):
     r = subprocess.run([sys.executable, "-m", "voxpose_ros.estimator", "--ros-args", "-p", param],
                        env=node_env(tmp_path), capture_output=True, text=True, timeout=60,

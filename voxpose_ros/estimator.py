@@ -53,8 +53,15 @@ received.
 Accuracy for time: ``turns: 2`` or ``4`` predicts each frame from 2 or 4 quarter turns of it and
 averages them (``PoseEstimator.set_turns``; the bundled model's default is 1).
 
-Parameters: ``model``, ``queue_depth``, ``reliability``, ``status_period``, ``summary_period``,
-``threads``, ``turns``. See ``config/estimator.yaml``.
+Rigs with more cameras than the model's training rig (``recarve: auto``, the default): each grid
+is carved again through the model's reference rig before it is estimated
+(:mod:`voxpose_core.recarve`; ~5-8 ms a frame), so that the hull is the kind the model was
+trained on (8 cameras: 23 % worse than the training rig as carved, 2-5 % re-carved). The rig
+comes from ``rig_file`` or, when that is empty, the latched ``/rig`` (as the carver's); until
+one is known grids are estimated as carved. ``always`` and ``never`` force it.
+
+Parameters: ``model``, ``queue_depth``, ``recarve``, ``reliability``, ``rig_file``,
+``status_period``, ``summary_period``, ``threads``, ``turns``. See ``config/estimator.yaml``.
 """
 
 from __future__ import annotations
@@ -85,7 +92,9 @@ VOXEL_GRID_TYPE = "voxpose_msgs/msg/VoxelGrid"
 DEFAULTS = {
     "model": "",
     "queue_depth": 32,
+    "recarve": "auto",
     "reliability": "reliable",
+    "rig_file": "",
     "status_period": 1.0,
     "summary_period": 10.0,
     "threads": 1,
@@ -95,7 +104,11 @@ DESCRIPTIONS = {
     "model": "the model file (.npz); empty: the model bundled with voxpose",
     "queue_depth": "grids waiting to be estimated; when full the oldest is skipped, so the "
                    "newest is always kept (1: only the newest frame waits)",
+    "recarve": "carve each grid again through the model's training rig: auto (when the rig "
+               "has more cameras than that rig), always or never",
     "reliability": "subscription reliability: reliable or best_effort",
+    "rig_file": "the voxpose-rig/1 file of the cameras the grids were carved from (for "
+                "recarve); empty: the latched /rig",
     "status_period": "seconds between JSON status messages on /voxpose/status",
     "summary_period": "seconds between summary log lines (0: only at shutdown)",
     "threads": "threads describing a frame's basis voxels (1: the worker thread alone)",
@@ -127,6 +140,24 @@ class Estimator(Node):
             self._est.set_turns(p["turns"])
         except ValueError as e:
             raise runtime.ParameterError(f"parameter 'turns': {e}") from None
+        try:
+            self._est.set_recarve(p["recarve"])
+        except ValueError as e:
+            raise runtime.ParameterError(f"parameter 'recarve': {e}") from None
+        self.rig, self._recarver = None, None
+        if p["rig_file"]:
+            from voxpose_core.errors import VoxposeError
+            from voxpose_core.rig import load_rig
+
+            try:
+                self._use_rig(load_rig(p["rig_file"]), p["rig_file"])
+            except (OSError, VoxposeError) as e:
+                raise runtime.ParameterError(f"parameter 'rig_file': {e}") from None
+        elif self._est.recarve != "never" and self._est.reference_rig_ is not None:
+            self.create_subscription(runtime.message_class(qos.RIG_TYPE), qos.RIG_TOPIC,
+                                     self._on_rig, qos.latched_qos())
+        if self._est.recarve == "always" and self._recarver is None:
+            self._use_rig(None, "recarve: always")
         self._joint_states = self.create_publisher(runtime.message_class(
             "sensor_msgs/msg/JointState"), names.JOINT_STATES_TOPIC, qos.stream_qos(10))
         self._joints = self.create_publisher(runtime.message_class(
@@ -161,6 +192,32 @@ class Estimator(Node):
                                f"{self.warmup_ms:.0f} ms; estimating {names.VOXELS_TOPIC} -> "
                                f"{names.JOINT_STATES_TOPIC}, {names.JOINTS_TOPIC} "
                                f"(queue_depth {p['queue_depth']})")
+
+    # the rig (for recarve) -------------------------------------------------------------------
+    def _on_rig(self, msg) -> None:
+        from voxpose_core.errors import VoxposeError
+        from voxpose_core.rig import rig_from_yaml_text
+
+        try:
+            rig = rig_from_yaml_text(msg.data, source=qos.RIG_TOPIC)
+        except VoxposeError as e:
+            self.get_logger().error(f"{qos.RIG_TOPIC}: {e}; grids are estimated as carved")
+            return
+        if self.rig is None or not rig.allclose(self.rig):
+            self._use_rig(rig, qos.RIG_TOPIC)
+
+    def _use_rig(self, rig, source: str) -> None:
+        self.rig = rig
+        self._recarver = self._est.recarver_for(rig)  # read by the worker: one assignment
+        ref = self._est.reference_rig_
+        if self._recarver is not None:
+            self.get_logger().info(
+                f"re-carving every grid through the model's {len(ref)}-camera training rig "
+                f"({source}: {len(rig) if rig is not None else '?'} cameras; recarve "
+                f"{self._est.recarve})")
+        elif rig is not None:
+            self.get_logger().info(f"rig from {source}: {len(rig)} cameras; grids are estimated "
+                                   f"as carved (recarve {self._est.recarve})")
 
     # the mailbox ---------------------------------------------------------------------------
     def _on_voxels(self, msg) -> None:
@@ -204,6 +261,9 @@ class Estimator(Node):
                 raise convert.ConversionError(f"{topic}: field 'occupancy' has no occupied "
                                               f"voxel (occupied_count 0): nothing was carved")
             t0, c0 = time.perf_counter(), time.thread_time()
+            recarver = self._recarver
+            if recarver is not None:
+                grid = recarver(grid)
             angles, root, scale = self._est.predict_angles(grid)
             took, cpu = time.perf_counter() - t0, time.thread_time() - c0
         except Exception as e:  # ConversionError names topic and field; anything else too
@@ -239,6 +299,7 @@ class Estimator(Node):
             pending = len(self._mailbox) + int(self._busy)
         return {"node": self.get_name(), "uptime_s": round(time.monotonic() - self._started, 1),
                 "model": self.model_path, "ready": self.ready, "received": self.received,
+                "recarve": self._recarver is not None,
                 "published": self.published, "skipped": self.skipped, "bad": self.bad,
                 "pending": pending, "predict_ms": self._predict_ms.summary(),
                 "predict_cpu_ms": self._predict_cpu_ms.summary(),
