@@ -329,11 +329,21 @@ def write_report(R, md_path, fig_dir):
     w("|---|---|---|---|---|---|---|---|---|")
     for v in R["variants"]:
         mp = v.get("ms_per_frame", {})
-        w(f"| {v['group']} | {v['label']} | {v['frames']} | {f2(v['full_body'])} | {f2(v['heading'])} | "
+        lab = v["label"]
+        if v.get("recarved"):
+            ac = v["as_carved"]
+            lab += (f" (re-carved through the training rig; as carved {f2(ac['full_body'])}, "
+                    f"{ac['pct_worse']:+.1f} %)")
+        w(f"| {v['group']} | {lab} | {v['frames']} | {f2(v['full_body'])} | {f2(v['heading'])} | "
           f"{f2(v['mpjpe_mm'], 0)} | {v['pct_worse']:+.1f} % | {f2(mp.get('carve'), 1)} | {f2(mp.get('describe'), 1)} |")
     w("")
     w("Rigs: `circular_rig` keywords in `experiments/run.py` (RIGS); distortion is plumb_bob k1 = -0.25, "
       "k2 = 0.08 on every camera (rendered through the distorted rays, carved through the distorted projection). "
+      "*Re-carved*: as `voxpose evaluate` does by default (`--recarve auto`), the grids of a rig with "
+      "more cameras than the model's training rig are carved again through the training rig "
+      "(`voxpose_core.recarve`: each training camera's silhouette of the hull, the hull's lattice carved "
+      "from them; the carve ms include it), so that the hull is the kind the model was trained on; the "
+      "figures as carved are beside. "
       "The dead camera: camera 0's silhouettes replaced by empty images, carved k-of-n with `min_views=5`. "
       "Resolution: the grid carved at l = h/divisions and described with that l (R_min = 2 l changes), "
       "with the model trained at 60. *turns*: each frame predicted from 2 or 4 quarter turns of it "
@@ -510,10 +520,15 @@ def reading(R, w):
     V = R["variants"]
     rig = [v for v in V if v["group"] == "rig" and v["label"] != "train"]
     if rig:
-        w("- **Camera set-up**: " + "; ".join(f"{v['label']} {v['pct_worse']:+.1f} %" for v in rig)
+        w("- **Camera set-up**: " + "; ".join(
+            f"{v['label']} {v['pct_worse']:+.1f} %" + (
+                f" (re-carved; as carved {v['as_carved']['pct_worse']:+.1f} %)"
+                if v.get("recarved") else "") for v in rig)
           + ". The descriptors can be independent of the rig only as far as the visual hull is: a hull "
           "carved from fewer cameras is fatter (phantom volume between the views)"
-          + (_hull_sizes(R) or "") + ", the likely cause of the 4-camera losses.")
+          + (_hull_sizes(R) or "") + ", the likely cause of the 4-camera losses; a hull carved from "
+          "more cameras is tighter than any the model was trained on, which re-carving it through the "
+          "training rig undoes.")
     sub = [v for v in V if v["group"] == "subject"]
     if sub:
         w("- **Subjects** (training heights 1.60-1.95 m): " + "; ".join(

@@ -133,6 +133,9 @@ def _cache(root):
 
 # ---- carved grids per bag (all frames carved, every ``stride``-th kept)
 def carve_key(bag, carve, stride):
+    if carve.get("recarve"):  # re-carved grids depend on the re-carver too (only they do)
+        return config_key("grids", file_fingerprint(bag), carve, stride, SRC["grids"],
+                          source_fingerprint([CORE / "recarve.py"]))
     return config_key("grids", file_fingerprint(bag), carve, stride, SRC["grids"])
 
 
@@ -140,7 +143,9 @@ def grids_job(args):
     """Carve a bag as ``pipeline.observe_bag`` does (every complete frame, in order, through one
     AdaptiveCarver) and keep every ``stride``-th frame's grid, packed, with the ground truth.
     ``carve``: divisions, min_views, blank (a camera index whose silhouettes are replaced by
-    empty images: a dead camera; or a list of them)."""
+    empty images: a dead camera; or a list of them), recarve (optional: ``circular_rig``
+    keywords of a reference rig every grid is carved again through, ``voxpose_core.recarve``;
+    its time counts as carving)."""
     bag, carve, stride, root = args
     cache = _cache(root)
     key = carve_key(bag, carve, stride)
@@ -157,6 +162,12 @@ def grids_job(args):
     cams = list(rig)
     carver = AdaptiveCarver(cams, capture_volume(rig), divisions=carve["divisions"],
                             min_views=carve.get("min_views"))
+    recarver = None
+    if carve.get("recarve"):
+        from voxpose_core.recarve import ReferenceRecarver
+        from voxpose_core.rig import circular_rig
+
+        recarver = ReferenceRecarver(circular_rig(**carve["recarve"]))
     blank = carve.get("blank")
     blank = ([] if blank is None else [int(blank)] if np.ndim(blank) == 0
              else [int(b) for b in blank])
@@ -171,6 +182,8 @@ def grids_job(args):
             sils[b] = np.zeros_like(sils[b])
         t0 = time.perf_counter()
         grid = carver.carve(sils)
+        if recarver is not None and grid.count:
+            grid = recarver(grid)
         ms = 1e3 * (time.perf_counter() - t0)
         i = n_complete
         n_complete += 1
@@ -742,8 +755,23 @@ def run(args):
     # every camera set-up again with the quarter-turn hypotheses (PoseEstimator.set_turns)
     t_max = max(scale["turns"])
     turned_rigs = [("rig, turns %d" % t_max, name, dict(desc0, turns=t_max)) for name in rigs]
+    # the rigs that `voxpose evaluate` (recarve auto) carves again through the model's
+    # reference rig: those with more cameras than it (voxpose_core.recarve.should_recarve)
+    from voxpose_core.recarve import should_recarve
+    from voxpose_core.rig import circular_rig
+
+    ref = default.reference_rig_
+    if ref is not None and not ref.allclose(circular_rig(**RIGS["train"])):
+        raise SystemExit("the bundled model's reference rig is not RIGS['train']")
+    carve_rc = dict(carve0, recarve=RIGS["train"])
+    recarved = {name for name, rk in rigs.items()
+                if should_recarve(circular_rig(**rk), ref, default.recarve)}
     with T("E observe variant bags"):
         ej = [(b, carve0, 1, desc0, str(cache_root)) for k in vbags for b in vbags[k]]
+        ej += [(b, carve_rc, 1, desc0, str(cache_root)) for name in recarved
+               for b in vbags[("rig", name)]]
+        ej += [(b, carve_rc, 1, d, str(cache_root)) for _, name, d in turned_rigs
+               if name in recarved for b in vbags[("rig", name)]]
         ej += [(b, carve0, 1, d, str(cache_root)) for _, name, d in turned_rigs
                for b in vbags[("rig", name)]]
         ej += [(b, c, 1, d, str(cache_root)) for _, _, c, d in carve_vars for b in base_bags]
@@ -758,17 +786,28 @@ def run(args):
 
         R["variants"] = []
         for g, lab, _ in variants:
-            R["variants"].append({"group": g, "label": lab, **ev(vbags[(g, lab)], carve0, desc0)})
+            row = {"group": g, "label": lab, **ev(vbags[(g, lab)], carve0, desc0)}
+            if g == "rig" and lab in recarved:  # as `voxpose evaluate` does; as carved beside
+                row = {"group": g, "label": lab, **ev(vbags[(g, lab)], carve_rc, desc0),
+                       "recarved": True, "as_carved": row}
+            R["variants"].append(row)
         for g, lab, c, d in carve_vars:
             R["variants"].append({"group": g, "label": lab, **ev(base_bags, c, d)})
         for g, name, d in turned_rigs:
-            R["variants"].append({"group": g, "label": name, **ev(vbags[("rig", name)], carve0, d)})
+            row = {"group": g, "label": name, **ev(vbags[("rig", name)], carve0, d)}
+            if name in recarved:
+                row = {"group": g, "label": name, **ev(vbags[("rig", name)], carve_rc, d),
+                       "recarved": True, "as_carved": row}
+            R["variants"].append(row)
         base = next(v for v in R["variants"] if v["group"] == "rig" and v["label"] == "train")
         for v in R["variants"]:
             own = v["group"].startswith("rig, turns")  # against the training rig, same turns
             b = next(u for u in R["variants"] if u["group"] == v["group"]
                      and u["label"] == "train") if own else base
             v["pct_worse"] = pct_worse(v["full_body"], b["full_body"])
+            if "as_carved" in v:
+                v["as_carved"]["pct_worse"] = pct_worse(v["as_carved"]["full_body"],
+                                                        b["full_body"])
     R["variant_trials"] = trials
     log(f"E: {len(R['variants'])} variants")
 
