@@ -12,7 +12,7 @@ estimator:
                             # the carver's start-up burst (0.3-0.6 s measured) without a loss
     recarve: auto           # auto: grids of a rig with more cameras than the model's training
                             # rig are carved again through that rig (8 cameras: +23 % -> +2-5 %
-                            # error against the training rig; ~5-8 ms a frame); always; never
+                            # error against the training rig; 2-4 ms a frame); always; never
     reliability: reliable   # or best_effort, for a best-effort carver
     rig_file: ""            # the rig the grids come from (for recarve); empty: the latched /rig
     status_period: 1.0      # seconds between /voxpose/status messages

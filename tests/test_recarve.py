@@ -158,3 +158,12 @@ def test_observe_bag_recarves_only_a_rig_with_more_cameras(tmp_path):
     # re-carving adds volume evenly enough that the centroid stays within a voxel or two
     _, c_re, c_plain = counts[8]
     assert np.max(np.abs(np.array(c_re) - np.array(c_plain))) < 2 * H / 60
+
+
+def test_a_distorted_reference_rig_gives_its_hull_back():
+    """The lens-distortion path (Camera.project) of the silhouettes and the candidates."""
+    rig = circular_rig(6, distortion=[-0.25, 0.08, 0.0, 0.0, 0.0])
+    g, _ = _carve(rig, _body())
+    out = ReferenceRecarver(rig)(g)
+    assert np.all(out.occupancy[g.occupancy])
+    assert out.count / g.count - 1 < 0.03, (out.count, g.count)

@@ -57,31 +57,35 @@ def closing_radius(camera, voxel_size: float, depth: float) -> int:
     return max(1, int(round(0.6 * float(camera.K[0, 0]) * voxel_size / max(depth, 1e-6))))
 
 
-def _pixels(cam, X: np.ndarray):
-    """Rounded pixel coordinates (u, v) of world points ``X (N, 3)`` and whether each is in
-    front of the camera: the pinhole in float32 when the camera has no lens distortion (the
-    reference rigs of the split), :meth:`Camera.project` otherwise."""
+def _pixels(cam, x, y, z):
+    """Rounded pixel coordinates (u, v) of the world points (x, y, z) (arrays of one shape, or
+    broadcasting to one: a lattice as three 1-D axes), whether each is in front of the camera,
+    and its depth. The pinhole elementwise in the inputs' precision when the camera has no lens
+    distortion (the split's rigs), :meth:`Camera.project` otherwise."""
     if cam.has_distortion:
-        uv, z = cam.project(np.asarray(X, dtype=np.float64), return_depth=True)
-        u, v = uv[:, 0], uv[:, 1]
+        X = np.stack(np.broadcast_arrays(x, y, z), axis=-1).astype(np.float64)
+        uv, d = cam.project(X, return_depth=True)
+        u, v = uv[..., 0], uv[..., 1]
     else:
-        Xc = X @ cam.R.T.astype(X.dtype) + cam.t.astype(X.dtype)
-        z = Xc[:, 2]
+        dt = np.result_type(x, y, z)
+        R, t = cam.R.astype(dt), cam.t.astype(dt)
+        xc, yc, d = (R[r, 0] * x + R[r, 1] * y + (R[r, 2] * z + t[r]) for r in range(3))
+        K = cam.K.astype(dt)
         with np.errstate(divide="ignore", invalid="ignore"):
-            iz = 1.0 / z
-            u = (cam.K[0, 0] * Xc[:, 0] + cam.K[0, 1] * Xc[:, 1]) * iz + cam.K[0, 2]
-            v = cam.K[1, 1] * Xc[:, 1] * iz + cam.K[1, 2]
-    front = z > 0
+            iz = 1 / d
+            u = (K[0, 0] * xc + K[0, 1] * yc) * iz + K[0, 2]
+            v = K[1, 1] * yc * iz + K[1, 2]
     with np.errstate(invalid="ignore"):
-        return np.rint(u), np.rint(v), front, z
+        return np.rint(u), np.rint(v), d > 0, d
 
 
 def _silhouette(cam, pts: np.ndarray, voxel_size: float):
-    """The silhouette of voxel centres ``pts`` in ``cam``, cropped to its box: (image uint8
-    0/1, u0, v0) with pixel (u, v) at image[v - v0, u - u0]; None when nothing is in view."""
+    """The silhouette of voxel centres ``pts (N, 3)`` in ``cam``, cropped to its box: (image
+    uint8 0/1, u0, v0) with pixel (u, v) at image[v - v0, u - u0]; None when nothing is in
+    view."""
     import cv2
 
-    u, v, front, z = _pixels(cam, pts)
+    u, v, front, z = _pixels(cam, pts[:, 0], pts[:, 1], pts[:, 2])
     ok = front & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
     if not ok.any():
         return None
@@ -144,34 +148,39 @@ class ReferenceRecarver:
         if box is None:
             raise VoxposeError("empty voxel grid: nothing to re-carve")
         l = grid.voxel_size
-        lo = np.maximum([b.start for b in box] - np.array([self.pad, self.pad, 1]), 0)
+        blo = np.array([b.start for b in box])
+        pts = grid.index_to_world(np.argwhere(occ[box]) + blo)  # the box only: faster
+        lo = np.maximum(blo - np.array([self.pad, self.pad, 1]), 0)
         hi = np.minimum([b.stop for b in box] + np.array([self.pad, self.pad, 1]),
                         occ.shape)
         n = tuple(int(x) for x in hi - lo)
-        # candidate centres (float32: a voxel is ~3 cm, float32 resolves um) by broadcasting
+        # the candidates' centres as three axes (float32: a voxel is ~3 cm, float32 resolves
+        # micrometres); the first camera sees the whole lattice by broadcasting, the others
+        # only the candidates kept before them
         c0 = grid.index_to_world(lo)
-        axes = [(c0[a] + l * np.arange(n[a])).astype(np.float32) for a in range(3)]
-        P = np.empty(n + (3,), dtype=np.float32)
-        P[..., 0] = axes[0][:, None, None]
-        P[..., 1] = axes[1][None, :, None]
-        P[..., 2] = axes[2][None, None, :]
-        P = P.reshape(-1, 3)
-        ids = np.arange(len(P))
-        pts = grid.occupied_points()
+        ax = [(c0[a] + l * np.arange(n[a])).astype(np.float32) for a in range(3)]
+        ids = None
         for cam in self.cameras:
             s = _silhouette(cam, pts, l)
             if s is None:  # the hull out of this camera's view: it keeps no candidate
-                ids = ids[:0]
+                ids = np.zeros(0, dtype=np.int64)
                 break
             roi, u0, v0 = s
-            u, v, front, _ = _pixels(cam, P[ids])
+            if ids is None:
+                u, v, front, _ = _pixels(cam, ax[0][:, None, None], ax[1][None, :, None],
+                                         ax[2][None, None, :])
+                u, v, front = u.reshape(-1), v.reshape(-1), front.reshape(-1)
+                ids = np.arange(u.size)
+            else:
+                i, j, k = np.unravel_index(ids, n)
+                u, v, front, _ = _pixels(cam, ax[0][i], ax[1][j], ax[2][k])
             u -= u0
             v -= v0
             ok = front & (u >= 0) & (u < roi.shape[1]) & (v >= 0) & (v < roi.shape[0])
             hit = np.zeros(len(ids), dtype=bool)
             hit[ok] = roi[v[ok].astype(np.int64), u[ok].astype(np.int64)] > 0
             ids = ids[hit]
-        kept = np.zeros(len(P), dtype=bool)
+        kept = np.zeros(int(np.prod(n)), dtype=bool)
         kept[ids] = True
         out = occ.copy()
         out[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] |= kept.reshape(n)
