@@ -58,9 +58,10 @@ is carved again through the model's reference rig before it is estimated
 (:mod:`voxpose_core.recarve`; 2-4 ms a frame: live with 8 cameras the estimate
 took 15.0 ms median against 11.8 as carved, 24 ms capture -> JointState against 20, nothing
 lost; ``bench/bench_recarve.py``, ``bench/bench_pipeline_live.py --bag <8-camera bag>``), so
-that the hull is the kind the model was trained on (8 cameras: 23 % worse than the training rig as carved, 2-5 % re-carved). The rig
-comes from ``rig_file`` or, when that is empty, the latched ``/rig`` (as the carver's); until
-one is known grids are estimated as carved. ``always`` and ``never`` force it.
+that the hull is the kind the model was trained on (8 cameras: 23 % worse than the training rig
+as carved, 2-5 % re-carved). The rig comes from ``rig_file`` or, when that is empty, the
+latched ``/rig`` (as the carver's); until one is known grids are estimated as carved.
+``always`` and ``never`` force it.
 
 Parameters: ``model``, ``queue_depth``, ``recarve``, ``reliability``, ``rig_file``,
 ``status_period``, ``summary_period``, ``threads``, ``turns``. See ``config/estimator.yaml``.
