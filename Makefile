@@ -22,6 +22,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_carve.py --frames 200
 	$(VENV)/bin/python bench/bench_features.py --frames 100 --skip mppca,kmeans
 	$(VENV)/bin/python bench/bench_bag.py
+	OPENBLAS_NUM_THREADS=1 $(VENV)/bin/python bench/bench_recarve.py
 
 # The training and test bags of the documented split (experiments/split.yaml).
 dataset: $(STAMP)

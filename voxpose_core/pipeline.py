@@ -1104,10 +1104,12 @@ def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1,
     reader = BagReader(str(path), require_rig=False)
     topics = reader.topics()
     stamps, obs, angles, joints, tc, td = [], [], [], [], [], []
-    rig = reader.rig() if reader.has_rig() else None
+    from_silhouettes = any(t.endswith("/silhouette") for t in topics)
+    # the rig: needed to carve, and to choose a re-carver (a /voxels bag's may be absent)
+    rig = (reader.rig() if from_silhouettes or (recarver_for is not None and reader.has_rig())
+           else None)
     recarver = recarver_for(rig) if recarver_for is not None else None
-    if any(t.endswith("/silhouette") for t in topics):
-        rig = reader.rig()
+    if from_silhouettes:
         carver = AdaptiveCarver(list(rig), capture_volume(rig), divisions=config.divisions,
                                 min_views=min_views)
         for fr in reader.frames():
