@@ -115,6 +115,17 @@ def wait_ready(probe, proc):
     assert proc.poll() is None, "the estimator died"
 
 
+def play_voxels(voxel_bag, tmp_path):
+    """The player node plays the bag's /voxels at twice the recorded rate, once a subscriber
+    is there; its completed process."""
+    return subprocess.run([sys.executable, "-m", "voxpose_ros.player", "--ros-args",
+                           "-p", f"bag:={voxel_bag}", "-p", "rate:=2.0",
+                           "-p", f"topics:=[{names.VOXELS_TOPIC}]",
+                           "-p", "wait_for_subscribers:=1", "-p", "wait_timeout:=20.0"],
+                          env=node_env(tmp_path), capture_output=True, text=True, timeout=60,
+                          cwd=tmp_path)
+
+
 def stamp_of(msg) -> int:
     from voxpose_ros.convert import stamp_ns
 
@@ -128,12 +139,7 @@ def test_every_grid_one_joint_state_equal_to_offline(voxel_bag, offline, probe, 
     est = start_estimator(tmp_path, "queue_depth:=100")
     try:
         wait_ready(probe, est)
-        r = subprocess.run([sys.executable, "-m", "voxpose_ros.player", "--ros-args",
-                            "-p", f"bag:={voxel_bag}", "-p", "rate:=2.0",
-                            "-p", f"topics:=[{names.VOXELS_TOPIC}]",
-                            "-p", "wait_for_subscribers:=1", "-p", "wait_timeout:=20.0"],
-                           env=node_env(tmp_path), capture_output=True, text=True, timeout=60,
-                           cwd=tmp_path)
+        r = play_voxels(voxel_bag, tmp_path)
         assert r.returncode == 0, r.stderr
         assert "playing without" not in r.stderr
         js, ja = probe.got[names.JOINT_STATES_TOPIC], probe.got[names.JOINTS_TOPIC]
@@ -173,12 +179,7 @@ def test_a_rig_with_more_cameras_is_recarved(voxel_bag, grids, probe, tmp_path):
     est = start_estimator(tmp_path, "queue_depth:=100", f"rig_file:={tmp_path / 'rig8.yaml'}")
     try:
         wait_ready(probe, est)
-        r = subprocess.run([sys.executable, "-m", "voxpose_ros.player", "--ros-args",
-                            "-p", f"bag:={voxel_bag}", "-p", "rate:=2.0",
-                            "-p", f"topics:=[{names.VOXELS_TOPIC}]",
-                            "-p", "wait_for_subscribers:=1", "-p", "wait_timeout:=20.0"],
-                           env=node_env(tmp_path), capture_output=True, text=True, timeout=60,
-                           cwd=tmp_path)
+        r = play_voxels(voxel_bag, tmp_path)
         assert r.returncode == 0, r.stderr
         js = probe.got[names.JOINT_STATES_TOPIC]
         probe.wait_for(lambda: len(js) >= N_FRAMES, timeout=40, what=f"{N_FRAMES} joint states")
