@@ -13,7 +13,9 @@ into ``/voxels``. Checked:
   node goes on estimating the good grids after them;
 - under overload (a burst, ``queue_depth: 1``) the newest grid is always estimated and every
   received grid is either published or counted as skipped (the JSON status);
-- a missing or damaged model: one line naming the file, exit code 2.
+- a missing or damaged model: one line naming the file, exit code 2;
+- a rig with more cameras than the model's (``rig_file``, or the latched /rig) is re-carved as
+  ``ReferenceRecarver`` then ``predict`` do offline; a damaged /rig is logged, the node goes on.
 """
 
 from __future__ import annotations
@@ -192,6 +194,36 @@ def test_a_rig_with_more_cameras_is_recarved(voxel_bag, grids, probe, tmp_path):
         np.testing.assert_allclose(m.position, expected[stamp_of(m)], rtol=0, atol=1e-6)
     # and the re-carve did change the estimate (a 6-camera hull re-carved gains a little)
     assert max(np.abs(expected[s] - plain[s]).max() for s in expected) > 1e-4
+
+
+def test_rig_on_the_latched_topic_chooses_recarve_and_a_bad_one_is_logged(probe, tmp_path):
+    """No ``rig_file``: the estimator takes the rig from the latched /rig. A damaged rig text is
+    logged naming /rig and the node keeps going (estimating as carved); an 8-camera rig turns
+    the re-carve on, a 6-camera one (the model's own) off again."""
+    from voxpose_core.rig import rig_to_yaml_text
+    from voxpose_ros import qos
+
+    est = start_estimator(tmp_path)
+    pub = probe.node.create_publisher(probe._cls(qos.RIG_TYPE), qos.RIG_TOPIC, qos.latched_qos())
+    String = probe._cls(qos.RIG_TYPE)
+    try:
+        wait_ready(probe, est)
+        assert probe.status()["recarve"] is False
+        log = tmp_path / "estimator.log"
+        pub.publish(String(data="format: voxpose-rig/1\ncameras: [{name: a}]\n"))
+        probe.wait_for(lambda: "/rig:" in log.read_text(), timeout=20, what="the /rig error")
+        assert est.poll() is None and probe.status()["recarve"] is False
+        pub.publish(String(data=rig_to_yaml_text(circular_rig(8))))
+        probe.wait_for(lambda: probe.status()["recarve"] is True, timeout=20,
+                       what="recarve on for 8 cameras")
+        pub.publish(String(data=rig_to_yaml_text(circular_rig(6))))
+        probe.wait_for(lambda: probe.status()["recarve"] is False, timeout=20,
+                       what="recarve off for the training rig")
+    finally:
+        text = stop(est, tmp_path)
+    bad = [ln for ln in text.splitlines() if "/rig:" in ln and "ERROR" in ln]
+    assert bad and "grids are estimated as carved" in bad[0] and "Traceback" not in text
+    assert "re-carving every grid through the model's 6-camera training rig (/rig: 8" in text
 
 
 def _bad_grids(good_msg):
