@@ -768,10 +768,9 @@ def run(args):
                 if should_recarve(circular_rig(**rk), ref, default.recarve)}
     with T("E observe variant bags"):
         ej = [(b, carve0, 1, desc0, str(cache_root)) for k in vbags for b in vbags[k]]
-        ej += [(b, carve_rc, 1, desc0, str(cache_root)) for name in recarved
+        ej += [(b, carve_rc, 1, d, str(cache_root)) for name in recarved
+               for d in [desc0] + [d for _, n, d in turned_rigs if n == name]
                for b in vbags[("rig", name)]]
-        ej += [(b, carve_rc, 1, d, str(cache_root)) for _, name, d in turned_rigs
-               if name in recarved for b in vbags[("rig", name)]]
         ej += [(b, carve0, 1, d, str(cache_root)) for _, name, d in turned_rigs
                for b in vbags[("rig", name)]]
         ej += [(b, c, 1, d, str(cache_root)) for _, _, c, d in carve_vars for b in base_bags]
@@ -784,21 +783,23 @@ def run(args):
                                                  json.dumps(d, sort_keys=True))], 1) for b in bags])
             return brief(summarize(ps))
 
+        def rig_row(g, name, d):
+            """A camera set-up's row: re-carved when `voxpose evaluate` would re-carve it, the
+            figures as carved beside."""
+            row = {"group": g, "label": name, **ev(vbags[("rig", name)], carve0, d)}
+            if name not in recarved:
+                return row
+            return {"group": g, "label": name, **ev(vbags[("rig", name)], carve_rc, d),
+                    "recarved": True, "as_carved": row}
+
         R["variants"] = []
         for g, lab, _ in variants:
-            row = {"group": g, "label": lab, **ev(vbags[(g, lab)], carve0, desc0)}
-            if g == "rig" and lab in recarved:  # as `voxpose evaluate` does; as carved beside
-                row = {"group": g, "label": lab, **ev(vbags[(g, lab)], carve_rc, desc0),
-                       "recarved": True, "as_carved": row}
-            R["variants"].append(row)
+            R["variants"].append(rig_row(g, lab, desc0) if g == "rig" else
+                                 {"group": g, "label": lab, **ev(vbags[(g, lab)], carve0, desc0)})
         for g, lab, c, d in carve_vars:
             R["variants"].append({"group": g, "label": lab, **ev(base_bags, c, d)})
         for g, name, d in turned_rigs:
-            row = {"group": g, "label": name, **ev(vbags[("rig", name)], carve0, d)}
-            if name in recarved:
-                row = {"group": g, "label": name, **ev(vbags[("rig", name)], carve_rc, d),
-                       "recarved": True, "as_carved": row}
-            R["variants"].append(row)
+            R["variants"].append(rig_row(g, name, d))
         base = next(v for v in R["variants"] if v["group"] == "rig" and v["label"] == "train")
         for v in R["variants"]:
             own = v["group"].startswith("rig, turns")  # against the training rig, same turns

@@ -61,7 +61,7 @@ from voxpose_core import names
 from voxpose_core.camera_health import CameraHealth
 from voxpose_core.carve import AdaptiveCarver
 from voxpose_core.errors import VoxposeError
-from voxpose_core.rig import capture_volume, load_rig, rig_from_yaml_text
+from voxpose_core.rig import capture_volume, load_rig
 from voxpose_core.sync import StampSynchronizer
 
 from . import convert, diagnostics, qos, runtime
@@ -170,10 +170,8 @@ class Carver(Node):
 
     # the rig -------------------------------------------------------------------------------
     def _on_rig(self, msg) -> None:
-        try:
-            rig = rig_from_yaml_text(msg.data, source=qos.RIG_TOPIC)
-        except VoxposeError as e:
-            self.get_logger().error(f"{qos.RIG_TOPIC}: {e}; still waiting for a usable rig")
+        rig = runtime.rig_from_message(self, msg, "still waiting for a usable rig")
+        if rig is None:
             return
         if self.rig is None:
             try:

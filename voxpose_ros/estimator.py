@@ -198,13 +198,8 @@ class Estimator(Node):
 
     # the rig (for recarve) -------------------------------------------------------------------
     def _on_rig(self, msg) -> None:
-        from voxpose_core.errors import VoxposeError
-        from voxpose_core.rig import rig_from_yaml_text
-
-        try:
-            rig = rig_from_yaml_text(msg.data, source=qos.RIG_TOPIC)
-        except VoxposeError as e:
-            self.get_logger().error(f"{qos.RIG_TOPIC}: {e}; grids are estimated as carved")
+        rig = runtime.rig_from_message(self, msg, "grids are estimated as carved")
+        if rig is None:
             return
         if self.rig is None or not rig.allclose(self.rig):
             self._use_rig(rig, qos.RIG_TOPIC)

@@ -337,6 +337,21 @@ def message_class(type_name: str):
                          f"{parts[0]}.msg.{parts[2]})") from None
 
 
+def rig_from_message(node, msg, consequence: str):
+    """The rig of a ``/rig`` message (std_msgs/String, the rig file's text), or None after
+    logging the problem on ``node``, naming the topic, followed by ``consequence`` (what the
+    node does instead)."""
+    from voxpose_core.rig import rig_from_yaml_text
+
+    from .qos import RIG_TOPIC
+
+    try:
+        return rig_from_yaml_text(msg.data, source=RIG_TOPIC)
+    except VoxposeError as e:
+        node.get_logger().error(f"{RIG_TOPIC}: {e}; {consequence}")
+        return None
+
+
 # ---------------------------------------------------------------------- running
 def request_exit(node, code: int = 0) -> None:
     """Ask :func:`run_node` to stop spinning and return ``code`` (thread-safe)."""
