@@ -119,8 +119,10 @@ def main(argv=None) -> int:
                     "its default)")
     ap.add_argument("--carve-whole", action="store_true", help="the carver's "
                     "carve_on_arrival off: each frame carved once complete")
+    from voxpose_core.names import RECARVE_POLICIES
+
     ap.add_argument("--recarve", default=DEFAULTS["recarve"],
-                    choices=("auto", "always", "never"), help="the estimator's recarve (the "
+                    choices=RECARVE_POLICIES, help="the estimator's recarve (the "
                     "estimator gets the bag's rig as rig_file too)")
     ap.add_argument("--model", default=None, help="the estimator's model file (default: the "
                     "bundled one; voxpose_core/data/models/accurate.npz: the slower, more accurate one)")

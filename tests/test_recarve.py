@@ -145,7 +145,6 @@ def test_observe_bag_recarves_only_a_rig_with_more_cameras(tmp_path):
     from voxpose_core.synth import resolve_bvh, synthesize
 
     est = PoseEstimator.load()
-    counts = {}
     for n in (6, 8):
         bag = tmp_path / f"{n}.mcap"
         synthesize(resolve_bvh("07_01"), bag, circular_rig(n), frames=(0, 3), progress=False)
@@ -153,11 +152,9 @@ def test_observe_bag_recarves_only_a_rig_with_more_cameras(tmp_path):
         assert b.recarved == (n == 8) and len(b.rig) == n
         plain = observe_bag(bag, est.config)
         assert not plain.recarved
-        counts[n] = (np.mean([len(o.descriptors) for o in b.observations]),
-                     [o.centroid for o in b.observations], [o.centroid for o in plain.observations])
-    # re-carving adds volume evenly enough that the centroid stays within a voxel or two
-    _, c_re, c_plain = counts[8]
-    assert np.max(np.abs(np.array(c_re) - np.array(c_plain))) < 2 * H / 60
+    # (8 cameras) re-carving adds volume evenly enough that the centroid stays within 2 voxels
+    shift = np.array([o.centroid for o in b.observations]) - [o.centroid for o in plain.observations]
+    assert np.max(np.abs(shift)) < 2 * H / 60
 
 
 def test_a_distorted_reference_rig_gives_its_hull_back():

@@ -11,6 +11,7 @@ import importlib
 import sys
 
 from .errors import VoxposeError
+from .names import RECARVE_POLICIES
 
 # subcommand -> (module, function, help)
 COMMANDS = {
@@ -77,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--turns", type=int, default=0, choices=(0, 1, 2, 4),
                        help="quarter-turn hypotheses averaged per frame (1, 2, 4; default 0: "
                        "the model's, 1 for the bundled one); 2 and 4 are more accurate, slower")
-        e.add_argument("--recarve", default="auto", choices=("auto", "always", "never"),
+        e.add_argument("--recarve", default="auto", choices=RECARVE_POLICIES,
                        help="carve each grid again through the model's training rig: auto "
                        "(default) when the bag's rig has more cameras than that rig")
     parsers["estimate"].add_argument("--out", required=True)

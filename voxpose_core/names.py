@@ -46,3 +46,7 @@ VOXELS_TOPIC = "/voxels"
 JOINT_STATES_TOPIC = "/joint_states"
 JOINTS_TOPIC = "/joints"
 RIG_ATTACHMENT = "rig.yaml"
+
+# When frames are carved again through a model's reference rig (voxpose_core.recarve):
+# "auto" when the capturing rig has more cameras than the reference; "always"; "never".
+RECARVE_POLICIES = ("auto", "always", "never")

@@ -624,7 +624,7 @@ class PoseEstimator:
         (None: unknown), or None when they are estimated as carved."""
         from .recarve import ReferenceRecarver, should_recarve
 
-        ref = getattr(self, "reference_rig_", None)
+        ref = self.reference_rig_
         return ReferenceRecarver(ref) if should_recarve(rig, ref, self.recarve) else None
 
     def predict_observations(self, observations):
@@ -761,7 +761,7 @@ class PoseEstimator:
         t = self.template()
         arrays.update({"template_names": np.array(t.names), "template_parents": t.parents,
                        "template_offsets": t.offsets})
-        if getattr(self, "reference_rig_", None) is not None:
+        if self.reference_rig_ is not None:
             from .rig import rig_to_yaml_text
 
             arrays["reference_rig"] = np.array(rig_to_yaml_text(self.reference_rig_))

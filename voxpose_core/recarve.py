@@ -24,10 +24,8 @@ import numpy as np
 
 from .errors import VoxposeError
 from .grid import VoxelGrid
+from .names import RECARVE_POLICIES as POLICIES
 from .rig import Rig
-
-# "auto": re-carve when the capturing rig has more cameras than the reference; "always"/"never".
-POLICIES = ("auto", "always", "never")
 
 
 def check_policy(policy: str) -> str:
