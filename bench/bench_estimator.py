@@ -16,7 +16,8 @@ frame) so that both paths see the same machine load:
 Stage times are CPU time (``time.process_time``) per frame; the table gives their medians and
 the total is the median of the per-frame sums (voxels to pose: surface, basis, 3DSC, centroid
 (and the occupancy histogram, for a model that uses it),
-features, MVRVM, pose PCA, FK). ``predict`` is ``PoseEstimator.predict(grid)`` end to end. The
+features, MVRVM, pose PCA, FK, and for a model with the second stage the refinement: hull
+features, correction, FK again). ``predict`` is ``PoseEstimator.predict(grid)`` end to end. The
 paths' outputs are compared on every frame. Last, ``predict`` with the quarter-turn hypotheses
 (``set_turns``: 1, 2, 4) and the live node's 3DSC threads (``set_threads``: 1, 2), CPU and wall
 time. Run with one BLAS thread::
@@ -45,7 +46,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-STAGES = ("surface", "basis", "3dsc", "centroid", "features", "mvrvm", "pose_pca", "fk")
+STAGES = ("surface", "basis", "3dsc", "centroid", "features", "mvrvm", "pose_pca", "fk",
+          "refine")
+
+
+def _refine_stage(est, grid, angles, root, scale, kw):
+    """The second stage (a model with a refiner): hull features, correction, FK again."""
+    if getattr(est, "refine", False):
+        angles, root = est._refined(angles, root, scale, [grid])
+        return angles, est.joint_positions(angles, root, scale, **kw)
+    return angles, None
 
 
 def _baseline_package(rev: str, tmp: str):
@@ -94,7 +104,11 @@ def _old_stages(est, grid, pt, mods):
     t.append(pt())
     root = centroid + Y[:, M:M + 3] * h
     kw = {"method": "reference"} if pipeline is None else {}
-    joints = est.joint_positions(angles, root, np.array([h * est.height_ratio_]), **kw)
+    scale = np.array([h * est.height_ratio_])
+    joints = est.joint_positions(angles, root, scale, **kw)
+    t.append(pt())
+    angles, j2 = _refine_stage(est, grid, angles, root, scale, kw)
+    joints = joints if j2 is None else j2
     t.append(pt())
     return np.diff(t) * 1e3, (desc, x[0], angles[0], joints[0])
 
@@ -131,7 +145,11 @@ def _new_stages(est, grid, pt):
     angles = est.pose_pca_.inverse_transform(Y[:, :M])
     t.append(pt())
     root = centroid + Y[:, M:M + 3] * h
-    joints = est.joint_positions(angles, root, np.array([h * est.height_ratio_]))
+    scale = np.array([h * est.height_ratio_])
+    joints = est.joint_positions(angles, root, scale)
+    t.append(pt())
+    angles, j2 = _refine_stage(est, grid, angles, root, scale, {})
+    joints = joints if j2 is None else j2
     t.append(pt())
     return np.diff(t) * 1e3, (desc, x[0], angles[0], joints[0])
 

@@ -204,7 +204,9 @@ def write_report(R, md_path, fig_dir):
       f"at {sc['red_width_factors']} x the median distance instead of validated (the bundled model's own "
       f"validation picked {_picked_factor(dm)}). The Agarwal-Triggs peer: camera 0 of the same frames, "
       f"k-means on {sc['at']['kmeans_samples']:,} 2D shape contexts, MVRVM on {sc['at']['max_train_frames']} frames, "
-      "width factor 0.5 (its own validation's choice). All three are scored on all 1,523 test frames.")
+      "width factor 0.5 (its own validation's choice). All three are scored on all 1,523 test frames. "
+      "The reduced models and the sweeps are first stages alone (no `refine.py` second stage): they "
+      "compare features.")
     w(f"- **Figure 4 sweeps** (paper-sized, as the paper's 525 training / 492 validation frames): "
       f"training on every {sc['sweep_train_stride']}th frame of the training bags outside trials "
       f"{', '.join(sc['sweep_val_trials'])} ({R['sweeps'][0]['train_frames']} frames), validated on every "
@@ -250,7 +252,8 @@ def write_report(R, md_path, fig_dir):
     ours = "MPPCA, eq. 5 + latent moments" if moments else "MPPCA"
     if float(dm["config"].get("occupancy") or 0) > 0:
         ours += " + occupancy histogram"
-    rows = [(f"{ours} (bundled model)", "full", R["default"], "mppca"),
+    full = ours + (" + second stage (refine.py)" if dm["config"].get("refine") else "")
+    rows = [(f"{full} (bundled model)", "full", R["default"], "mppca"),
             (ours, "reduced", rd["mppca"], "mppca")]
     if "mppca_moments" in rd:
         rows.append(("MPPCA, eq. 5 + latent moments (no occupancy histogram)", "reduced",
@@ -373,6 +376,11 @@ def write_report(R, md_path, fig_dir):
       f" | {sp['features_ms']:.2f} |")
     w(f"| MVRVM regression + pose decode + joints | {sp['regression_ms']:.2f} |")
     tot = sp['carve_ms'] + sp['describe_ms'] + sp['features_ms'] + sp['regression_ms']
+    if sp.get("refine_ms"):
+        it = R["default_model"]["config"].get("refine_iterations", 1)
+        w(f"| the second stage (`refine.py`): hull distances at 2,700 points on the bones, PCA + "
+          f"MVRVM, {it} correction(s), joints again | {sp['refine_ms']:.2f} |")
+        tot += sp["refine_ms"]
     w(f"| **total** | **{tot:.2f}** ({1e3 / tot:.0f} frames/s) |")
     w("")
     w("Training time per stage: the bundled model (full scale, `make model`): docs/RESULTS.md (measured "

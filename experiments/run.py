@@ -47,7 +47,8 @@ from experiments.common import (PAPER_FIG4, PAPER_RELEVANCE, PAPER_TABLE1, PAPER
 CORE = ROOT / "voxpose_core"
 SRC = {  # the modules each kind of intermediate depends on
     "grids": source_fingerprint([CORE / f for f in ("carve.py", "bag.py", "rig.py", "camera.py", "grid.py")]),
-    "obs": source_fingerprint([CORE / f for f in ("shape_context.py", "surface.py", "occupancy.py")]),
+    "obs": source_fingerprint([CORE / f for f in ("shape_context.py", "surface.py", "occupancy.py",
+                                                  "refine.py")]),
     "model": source_fingerprint([CORE / f for f in ("pipeline.py", "mppca.py", "kmeans_features.py",
                                                     "mvrvm.py", "pose_pca.py")]),
     "synth": source_fingerprint([CORE / f for f in ("synth.py", "render.py", "body.py", "noise.py",
@@ -57,6 +58,7 @@ SRC = {  # the modules each kind of intermediate depends on
 }
 DEFAULT_MODEL = CORE / "data" / "models" / "default.npz"
 NO_OCCUPANCY = {"occupancy": 0.0, "occupancy_components": 0}  # a model config without the histogram
+NO_REFINE = {"refine": False}  # a model config without the second stage (voxpose_core.refine)
 DESC_FIELDS = ("r_max_factor", "r_min_factor", "n_r", "n_e", "n_a", "soft", "divisions", "n_basis")
 
 # Scales. "full" fits 60 minutes on the 2-core machine; "quick" a few minutes.
@@ -234,12 +236,13 @@ def obs_job(args):
     if path.is_file():
         return str(path)
     from voxpose_core.pipeline import Describer, EstimatorConfig
+    from voxpose_core.refine import CompactHull
 
     gpath = grids_job((bag, carve, stride, root))
     grids, meta = load_grids(gpath)
     describer = Describer(EstimatorConfig(**desc), occupancy=True)  # for models that use it
     turns = int(desc.get("turns", 1))  # the quarter-turn hypotheses' descriptors too
-    descs, cents, hs, dms, occs = [], [], [], [], []
+    descs, cents, hs, dms, occs, hulls = [], [], [], [], [], []
     turned = [[] for _ in range(turns - 1)]
     for g in grids:
         t0 = time.perf_counter()
@@ -251,14 +254,21 @@ def obs_job(args):
         cents.append(o.centroid)
         hs.append(o.height)
         occs.append(o.occupancy.astype(np.float32))
+        hulls.append(CompactHull.of(g))  # for a model with the second stage
     counts = np.array([len(d) for d in descs], dtype=np.int64)
     extra = {}
     for j, ds in enumerate(turned):
         extra[f"turned{j}"] = np.concatenate(ds)
         extra[f"turned{j}_counts"] = np.array([len(d) for d in ds], dtype=np.int64)
+    hsizes = np.array([len(h.bits) for h in hulls], dtype=np.int64)
     atomic_savez(path, desc=np.concatenate(descs), counts=counts, centroid=np.array(cents),
                  height=np.array(hs), describe_ms=np.array(dms), occupancy=np.array(occs),
-                 **extra, **meta)
+                 hull_bits=(np.concatenate([h.bits for h in hulls]) if hulls
+                            else np.zeros(0, np.uint8)),
+                 hull_offsets=np.concatenate([[0], np.cumsum(hsizes)]),
+                 hull_shape=np.array([h.shape for h in hulls]).reshape(-1, 3),
+                 hull_origin=np.array([h.origin for h in hulls]).reshape(-1, 3),
+                 hull_l=np.array([h.voxel_size for h in hulls]), **extra, **meta)
     return str(path)
 
 
@@ -275,6 +285,13 @@ def load_obs(path, step=1):
     obs = [FrameObservation(desc[starts[i]:ends[i]], z["centroid"][i], float(z["height"][i]),
                             occupancy=None if occ is None else occ[i])
            for i in keep]
+    if "hull_bits" in z.files:  # the frames' hulls, for a model with the second stage
+        from voxpose_core.refine import CompactHull
+
+        hb, ho = z["hull_bits"], z["hull_offsets"]
+        for o, i in zip(obs, keep):
+            o.hull = CompactHull(z["hull_origin"][i], float(z["hull_l"][i]), z["hull_shape"][i],
+                                 hb[ho[i]:ho[i + 1]])
     j = 0
     while f"turned{j}" in z.files:  # quarter-turn hypotheses (obs_job with desc turns > 1)
         e = np.cumsum(z[f"turned{j}_counts"])
@@ -626,7 +643,7 @@ def run(args):
     # ---- C: Table 1 at the reduced scale: MPPCA, k-means, Agarwal-Triggs on the same frames
     parts = [[train_obs[Path(b).stem], obs_key(str(b), carve0, st, desc0), 1, Path(b).stem]
              for b in train_bags]
-    red = dict(dcfg)
+    red = dict(dcfg, **NO_REFINE)  # Table 1 compares features: the first stage alone
     red_eq5_widths = scale["red_width_factors"]
     red.update({"max_train_frames": scale["red_max_train"],
                 "max_descriptors": scale["red_descriptors"], "em_samples": scale["red_em_samples"],
@@ -696,7 +713,7 @@ def run(args):
 
     # the sweeps vary the paper's descriptor and mixture: without the occupancy histogram (not in
     # the paper), which would carry much of the frame and flatten their curves
-    sweep_cfg = dict(dcfg, **NO_OCCUPANCY)
+    sweep_cfg = dict(dcfg, **NO_OCCUPANCY, **NO_REFINE)
     sweep_cfg.update({"width_factors": scale["red_width_factors"], "max_train_frames": 100_000,
                       "max_descriptors": 350_000, "em_samples": scale["red_em_samples"], "seed": 0})
     with T("D Figure 4 sweeps"):
@@ -882,7 +899,7 @@ def speed_stage(default, base_obs_path, red_info, train_obs, scale, root):
 
     d = load_obs(base_obs_path)
     n = min(100, len(d["obs"]))
-    feat, reg = [], []
+    feat, reg, ref = [], [], []
     for o in d["obs"][:n]:
         t0 = time.perf_counter()
         x = default._frame_features(o.descriptors, default._occupancies([o]))[None]
@@ -890,11 +907,17 @@ def speed_stage(default, base_obs_path, red_info, train_obs, scale, root):
         angles, root_pos, h = default._pose_of(x[None], [o])
         default.joint_positions(angles, root_pos, h)
         t2 = time.perf_counter()
+        if default.refine:  # the second stage: hull features, corrections, joints again
+            angles, root_pos = default._refined(angles, root_pos, h, [o.hull])
+            default.joint_positions(angles, root_pos, h)
+        t3 = time.perf_counter()
         feat.append(1e3 * (t1 - t0))
         reg.append(1e3 * (t2 - t1))
+        ref.append(1e3 * (t3 - t2))
     out = {"frames": n, "carve_ms": float(np.median(d["carve_ms"])),
            "describe_ms": float(np.median(d["describe_ms"])),
-           "features_ms": float(np.median(feat)), "regression_ms": float(np.median(reg))}
+           "features_ms": float(np.median(feat)), "regression_ms": float(np.median(reg)),
+           "refine_ms": float(np.median(ref))}
     # training-set size: MVRVM fit time on the reduced MPPCA model's features
     cache = _cache(root)
     key = config_key("mvrvm_scaling", red_info["key"], scale["mvrvm_sizes"], SRC["model"])

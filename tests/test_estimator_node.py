@@ -163,6 +163,7 @@ def test_every_grid_one_joint_state_equal_to_offline(voxel_bag, offline, probe, 
         np.testing.assert_allclose(pose_array_to_points(m, names.JOINTS_TOPIC, 14),
                                    offline[stamp_of(m)][1], rtol=0, atol=1e-6)
     assert status["skipped"] == 0 and status["bad"] == 0
+    assert status["refine"] is True  # the bundled default's second stage, as offline
     assert f"received {N_FRAMES} grids, published {N_FRAMES}, skipped 0" in log
 
 
@@ -326,6 +327,7 @@ def test_missing_or_damaged_model_one_line_exit_2(tmp_path, content, problem):
 @pytest.mark.parametrize("param, problem", [("turns:=3", "parameter 'turns'"),
                                             ("threads:=0", "parameter 'threads'"),
                                             ("recarve:=sometimes", "parameter 'recarve'"),
+                                            ("refine:=sometimes", "parameter 'refine'"),
                                             ("rig_file:=/no/such/rig.yaml",
                                              "parameter 'rig_file'")])
 def test_bad_turns_or_threads_one_line_exit_2(tmp_path, param, problem):

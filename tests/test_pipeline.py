@@ -169,6 +169,9 @@ def test_fast_paths_equal_the_reference_on_the_bundled_model(bags):
         # 1e-5 rad: the relevance vectors' float32 products (mvrvm.design) round per path
         np.testing.assert_allclose(a, a_ref, rtol=0, atol=1e-5)
         np.testing.assert_allclose(j, j_ref, rtol=0, atol=1e-6)
+        from voxpose_core.refine import CompactHull
+
+        ref.hull = CompactHull.of(g)  # the bundled model's second stage reads the hull
         a_batch, j_batch = est.predict_observations([ref])
         np.testing.assert_allclose(a, a_batch[0], rtol=0, atol=1e-5)
     # the basis described in blocks on threads (the live node's default): the same bit for bit

@@ -11,7 +11,7 @@ import importlib
 import sys
 
 from .errors import VoxposeError
-from .names import RECARVE_POLICIES
+from .names import RECARVE_POLICIES, REFINE_POLICIES
 
 # subcommand -> (module, function, help)
 COMMANDS = {
@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("--recarve", default="auto", choices=RECARVE_POLICIES,
                        help="carve each grid again through the model's training rig: auto "
                        "(default) when the bag's rig has more cameras than that rig")
+        e.add_argument("--refine", default="auto", choices=REFINE_POLICIES,
+                       help="correct each pose from the hull along its estimated bones: auto "
+                       "(default) when the model has that second stage")
     parsers["estimate"].add_argument("--out", required=True)
     parsers["evaluate"].add_argument("--json", action="store_true", help="print one JSON object")
 

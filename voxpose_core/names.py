@@ -50,3 +50,6 @@ RIG_ATTACHMENT = "rig.yaml"
 # When frames are carved again through a model's reference rig (voxpose_core.recarve):
 # "auto" when the capturing rig has more cameras than the reference; "always"; "never".
 RECARVE_POLICIES = ("auto", "always", "never")
+# When a model's second stage corrects each pose from the hull (voxpose_core.refine): "auto"
+# when the model has one; "never".
+REFINE_POLICIES = ("auto", "never")

@@ -67,6 +67,16 @@ class EstimatorConfig:
     occupancy: float = 0.0           # the body-centred occupancy histogram beside them, this
                                      # weight (OccupancyMap; 0: none, the paper)
     occupancy_components: int = 0    # PCA of the histogram to this many (0: all its cells)
+    refine: bool = False             # a second stage: pose-indexed hull features -> the pose's
+                                     # correction (module refine; not in the paper)
+    refine_components: int = 128     # its PCA of the hull features
+    refine_width: float = 0.5        # its kernel width, times the median distance
+    refine_candidates: int = 3000    # its MVRVM candidate centres
+    refine_perturbations: int = 3    # training poses per frame beside the first stage's: the
+    refine_perturbation_deg: float = 8.0  # truth perturbed by this many degrees per angle
+    refine_perturbation_m: float = 0.03   # and this many metres on the root
+    refine_iterations: int = 1       # corrections applied in turn, each from the hull at the
+                                     # pose the one before gave
 
     @classmethod
     def from_dict(cls, d: dict, source="config") -> "EstimatorConfig":
@@ -95,6 +105,14 @@ class EstimatorConfig:
             raise VoxposeError(f"{source}: moments and moment_components must be >= 0")
         if not float(self.occupancy) >= 0 or int(self.occupancy_components) < 0:
             raise VoxposeError(f"{source}: occupancy and occupancy_components must be >= 0")
+        if int(self.refine_components) < 1 or not float(self.refine_width) > 0 or \
+                int(self.refine_candidates) < 1 or int(self.refine_perturbations) < 0 or \
+                int(self.refine_iterations) < 1 or \
+                not float(self.refine_perturbation_deg) >= 0 or \
+                not float(self.refine_perturbation_m) >= 0:
+            raise VoxposeError(f"{source}: refine_components, refine_width, "
+                               "refine_candidates and refine_iterations must be positive, "
+                               "the perturbations >= 0")
         if float(self.moments) > 0 and self.features != "mppca":
             raise VoxposeError(f"{source}: moments are MPPCA statistics: they need "
                                f"features 'mppca', not {self.features!r}")
@@ -253,6 +271,7 @@ class FrameObservation:
     height: float            # subject height h = divisions * l
     turned: tuple = ()       # descriptors of the frame turned by TURNS[n][1:] quarter turns
     occupancy: np.ndarray | None = None  # (occupancy.N_FEATURES,) when the estimator uses it
+    hull: object = None      # refine.CompactHull of the grid, when the estimator refines
 
 
 # Quarter turns about +z (x towards y) of the hypotheses of ``turns`` = 1, 2, 4: the rotations
@@ -374,6 +393,8 @@ class PoseEstimator:
         :func:`train_from_bags` when every training bag has the same rig; kept in the model
         file). Frames of a rig with more cameras are re-carved through it (:meth:`set_recarve`,
         :mod:`voxpose_core.recarve`).
+    refiner_ : refine.PoseRefiner or None, the second stage (``config.refine``): the pose
+        corrected from the hull sampled along its estimated bones (:meth:`set_refine`).
     """
 
     def __init__(self, config: EstimatorConfig | None = None):
@@ -381,7 +402,10 @@ class PoseEstimator:
         self.config.check()
         self._describer = None
         self._template = None
+        self._sampler = None
+        self._refine_on = True
         self.reference_rig_ = None
+        self.refiner_ = None
 
     # ---- stages
     @property
@@ -568,7 +592,71 @@ class PoseEstimator:
         log(f"  MVRVM: {self.regressor_.n_relevance_} relevance vectors of {len(keep)} "
             f"({100 * self.regressor_.n_relevance_ / len(keep):.0f} %), width {self.width_:.4g}; "
             f"total {time.perf_counter() - t0:.0f} s")
+        if c.refine:
+            self._fit_refiner(X, observations, angles, np.asarray(root_positions), log)
         return self
+
+    def _fit_refiner(self, X, observations, angles, roots, log):
+        """The second stage (module ``refine``): trained on every frame's hull at the first
+        stage's estimate of it and at ``refine_perturbations`` perturbations of its truth."""
+        from .refine import PoseRefiner, refinement_pairs
+
+        c = self.config
+        hulls = [o.hull for o in observations]
+        if any(h is None for h in hulls):
+            raise VoxposeError("refine: the training frames carry no hulls "
+                               "(observe_bag(..., hulls=True))")
+        t0 = time.perf_counter()
+        est_a, est_r, scale = self._pose_of(X[None], observations)
+        from .synth import _progress
+
+        bar = _progress(len(hulls), "refine: hull features", True)
+        Xr, Yr = refinement_pairs(hulls, self.sampler, angles, roots, scale, est_a, est_r,
+                                  c.refine_perturbations, c.refine_perturbation_deg,
+                                  c.refine_perturbation_m, np.random.default_rng(c.seed),
+                                  progress=bar.update)
+        bar.close()
+        t1 = time.perf_counter()
+        self.refiner_ = PoseRefiner(c.refine_components, c.refine_width, c.refine_candidates,
+                                    rtol=c.mvrvm_rtol, seed=c.seed).fit(Xr, Yr)
+        log(f"  refine: {len(Xr)} poses of {len(hulls)} frames, {Xr.shape[1]} hull features "
+            f"-> {self.refiner_.basis_.shape[1]} directions, "
+            f"{self.refiner_.regressor_.n_relevance_} relevance vectors; "
+            f"{t1 - t0:.0f} s features, {time.perf_counter() - t1:.0f} s MVRVM")
+
+    @property
+    def sampler(self):
+        """The pose-indexed points of the template (refine.PoseIndexedPoints)."""
+        if self._sampler is None:
+            from .refine import PoseIndexedPoints
+
+            self._sampler = PoseIndexedPoints(self.template())
+        return self._sampler
+
+    @property
+    def refine(self) -> bool:
+        """True when frames are refined: the model has a refiner and it is not switched off."""
+        return self.refiner_ is not None and self._refine_on
+
+    def set_refine(self, on) -> "PoseEstimator":
+        """Switch the second stage on (None or True: when the model has one) or off."""
+        self._refine_on = True if on is None else bool(on)
+        return self
+
+    def _refined(self, angles, root, scale, hulls):
+        """The first stage's angles (N, 42), roots (N, 3) and skeleton heights (N,) corrected
+        by the refiner from the frames' hulls (grids or CompactHulls), ``refine_iterations``
+        times, each time from the hull at the pose the correction before gave."""
+        from .metrics import canonical_torso
+        from .refine import HullDistance
+
+        dist = [HullDistance(h) for h in hulls]  # one KD-tree per frame, for every iteration
+        for _ in range(int(self.config.refine_iterations)):
+            pts = self.sampler.points(angles, root, scale)
+            d = self.refiner_.predict(np.stack([f(p) for f, p in zip(dist, pts)]))
+            angles = canonical_torso(angles + d[:, :42])
+            root = root + d[:, 42:45] * scale[:, None]
+        return angles, root
 
     def _targets(self, angles, observations, root_positions):
         codes = self.pose_pca_.transform(angles)
@@ -647,7 +735,14 @@ class PoseEstimator:
             k = TURNS[n_turned + 1][j + 1]
             X.append(self._features(desc, idx, len(observations),
                                     occupancy=self._occupancies(observations, k)))
-        return self._pose_of(np.stack(X), observations)
+        angles, root, scale = self._pose_of(np.stack(X), observations)
+        if self.refine:
+            hulls = [o.hull for o in observations]
+            if any(h is None for h in hulls):
+                raise VoxposeError("refine: observations without hulls "
+                                   "(observe_bag(..., hulls=True))")
+            angles, root = self._refined(angles, root, scale, hulls)
+        return angles, root, scale
 
     def _pose_of(self, X, observations):
         """Feature vectors ``X`` (H, N, K) of the ``TURNS[H]`` hypotheses of N observations ->
@@ -688,6 +783,8 @@ class PoseEstimator:
             ref = {"method": "reference"} if isinstance(self.features_, MPPCA) else {}
             X = self._features(desc, idx, 1, occupancy=self._occupancies(obs), **ref)
             angles, root, scale = self._pose_of(X[None], obs)
+            if self.refine:
+                angles, root = self._refined(angles, root, scale, [grid])
             joints = self.joint_positions(angles, root, scale, method="reference")
             return angles[0], joints[0]
         angles, root, scale = self.predict_angles(grid)
@@ -702,6 +799,8 @@ class PoseEstimator:
         X = np.stack([self._frame_features(d, self._occupancies([obs], k))  # one per hypothesis
                       for d, k in zip((obs.descriptors,) + obs.turned, TURNS[self.turns])])
         angles, root, scale = self._pose_of(X[:, None], [obs])
+        if self.refine:
+            angles, root = self._refined(angles, root, scale, [grid])
         return angles[0], root[0], scale[0]
 
     def joint_positions(self, angles, root, heights, method: str = "fast"):
@@ -765,6 +864,8 @@ class PoseEstimator:
             from .rig import rig_to_yaml_text
 
             arrays["reference_rig"] = np.array(rig_to_yaml_text(self.reference_rig_))
+        if self.refiner_ is not None:
+            arrays.update(self.refiner_.to_arrays())
         from .outputs import atomic_output
 
         path = Path(path)
@@ -792,8 +893,12 @@ class PoseEstimator:
         try:
             est = cls._from_arrays(path, a)
             for k, v in a.items():
-                if v.dtype.kind in "fc" and not np.all(np.isfinite(v)):
-                    raise ModelError(f"{path}: array {k!r} holds non-finite numbers")
+                if v.dtype.kind in "fc":
+                    bad = ~np.isfinite(v)
+                    if k.endswith("_alpha"):  # an MVRVM's pruned bias has precision +inf
+                        bad &= ~np.isposinf(v)
+                    if np.any(bad):
+                        raise ModelError(f"{path}: array {k!r} holds non-finite numbers")
             angles, joints = est.predict(_self_test_grid())
             if not (np.all(np.isfinite(angles)) and np.all(np.isfinite(joints))):
                 raise ModelError(f"{path}: invalid model (non-finite estimate of a test grid)")
@@ -825,6 +930,10 @@ class PoseEstimator:
 
                 est.reference_rig_ = rig_from_yaml_text(str(a["reference_rig"]),
                                                         source=f"{path}: reference_rig")
+            if cfg.refine:
+                from .refine import PoseRefiner
+
+                est.refiner_ = PoseRefiner.from_arrays(a, est.sampler.n_points, source=str(path))
         except Exception as exc:
             raise model_read_error(path, exc) from None
         M = est.pose_pca_.n_components_
@@ -930,7 +1039,7 @@ class _JointChain:
     -> radians) are skipped: they cost round-off only.
     """
 
-    def __init__(self, skeleton):
+    def __init__(self, skeleton, extra=()):
         from .kinematics import _AXIS
         from .motion import CANONICAL_JOINT_MAP, JOINT_NAMES, canonical_height
 
@@ -938,7 +1047,7 @@ class _JointChain:
         parents = np.asarray(skeleton.parents)
         self.outputs = [skeleton.index(CANONICAL_JOINT_MAP[j]) for j in JOINT_NAMES]
         needed = set()
-        for j in self.outputs:
+        for j in self.outputs + [skeleton.index(n) for n in extra]:  # extra: chained too
             while j >= 0 and j not in needed:
                 needed.add(j)
                 j = int(parents[j])
@@ -987,26 +1096,35 @@ class _JointChain:
             R = Rk if R is None else R @ Rk
         return R
 
-    def positions(self, angles, root, heights):
+    def transforms_bvh(self, angles, root, heights=None):
+        """Positions and rotations of every chained joint, in BVH axes and the template's
+        units (before scaling to the height): two dicts joint index -> (F, 3), (F, 3, 3).
+        ``root`` None: the root at its rest offset."""
         from .kinematics import heading_pitch_roll_to_matrix
-        from .motion import bvh_to_world_points, world_to_bvh_points
+        from .motion import world_to_bvh_points
 
         F = len(angles)
-        scale = heights / self.unit
-        t = world_to_bvh_points(root) / scale[:, None]
         local = dict(zip(self.rotating, np.moveaxis(self._local(angles), 1, 0)))
         pos, rot = {}, {}
         r0 = self.root
         root_t = np.broadcast_to(self.offsets[r0], (F, 3)).copy()
-        root_t[:, self.root_axes] = t[:, self.root_axes]
+        if root is not None:
+            t = world_to_bvh_points(root) / (heights / self.unit)[:, None]
+            root_t[:, self.root_axes] = t[:, self.root_axes]
         pos[r0] = root_t
         rot[r0] = heading_pitch_roll_to_matrix(angles[:, 0:3])
         for j in self.order[1:]:
             p = int(self.parents[j])
             pos[j] = pos[p] + rot[p] @ self.offsets[j]
             rot[j] = rot[p] @ local[j] if j in local else rot[p]
+        return pos, rot
+
+    def positions(self, angles, root, heights):
+        from .motion import bvh_to_world_points
+
+        pos, _ = self.transforms_bvh(angles, root, heights)
         out = np.stack([pos[j] for j in self.outputs], axis=1)  # (F, 14, 3) BVH axes
-        return bvh_to_world_points(out) * scale[:, None, None]
+        return bvh_to_world_points(out) * (heights / self.unit)[:, None, None]
 
 
 def _cap(indices, n, rng):
@@ -1091,16 +1209,20 @@ class BagObservations:
 
 
 def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1,
-                recarver_for=None) -> BagObservations:
+                recarver_for=None, hulls: bool | None = None) -> BagObservations:
     """Carve (or read ``/voxels`` of) every frame of a bag and describe it (``turns``: with
     the quarter-turn hypotheses, :meth:`Describer.__call__`). ``recarver_for(rig)``: a
     callable giving a re-carver of the grids for the bag's rig, or None
-    (:meth:`PoseEstimator.recarver_for`); its time counts as carving."""
+    (:meth:`PoseEstimator.recarver_for`); its time counts as carving. ``hulls`` (default
+    ``config.refine``): every observation keeps its grid's hull for the refiner."""
+    from .refine import CompactHull
+
     from .bag import BagReader
     from .carve import AdaptiveCarver
     from .rig import capture_volume
 
     describer = Describer(config)
+    keep_hulls = bool(config.refine) if hulls is None else bool(hulls)
     reader = BagReader(str(path), require_rig=False)
     topics = reader.topics()
     stamps, obs, angles, joints, tc, td = [], [], [], [], [], []
@@ -1124,6 +1246,8 @@ def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1,
                 grid = recarver(grid)
             t1 = time.perf_counter()
             obs.append(describer(grid, turns=turns))
+            if keep_hulls:
+                obs[-1].hull = CompactHull.of(grid)
             t2 = time.perf_counter()
             tc.append(1e3 * (t1 - t0))
             td.append(1e3 * (t2 - t1))
@@ -1140,6 +1264,8 @@ def observe_bag(path, config: EstimatorConfig, min_views=None, turns: int = 1,
             if recarver is not None and grid.count:
                 grid = recarver(grid)
             obs.append(describer(grid, turns=turns))
+            if keep_hulls:
+                obs[-1].hull = CompactHull.of(grid)
             td.append(1e3 * (time.perf_counter() - t1))
             stamps.append(stamp)
             angles.append(gt.get(stamp))
@@ -1265,7 +1391,8 @@ def run_train(args) -> int:
 def estimate_bag(est: PoseEstimator, path):
     """Run the estimator over a bag: (BagObservations, angles (F,42), joints (F,14,3), seconds)."""
     t0 = time.perf_counter()
-    b = observe_bag(path, est.config, turns=est.turns, recarver_for=est.recarver_for)
+    b = observe_bag(path, est.config, turns=est.turns, recarver_for=est.recarver_for,
+                    hulls=est.refine)
     if not b.observations:
         raise VoxposeError(f"{path}: no frames could be carved")
     t1 = time.perf_counter()
@@ -1280,6 +1407,7 @@ def run_estimate(args) -> int:
 
     est = PoseEstimator.load(args.model).set_turns(getattr(args, "turns", 0))
     est.set_recarve(getattr(args, "recarve", None))
+    est.set_refine(getattr(args, "refine", "auto") != "never")
     out = check_output(args.out)
     b, angles, joints, t = estimate_bag(est, args.bag)
     with atomic_output(out) as tmp, BagWriter(str(tmp), name=out) as w:
@@ -1313,6 +1441,7 @@ def evaluate(est: PoseEstimator, path) -> dict:
 def run_evaluate(args) -> int:
     est = PoseEstimator.load(args.model).set_turns(getattr(args, "turns", 0))
     est.set_recarve(getattr(args, "recarve", None))
+    est.set_refine(getattr(args, "refine", "auto") != "never")
     r = evaluate(est, args.bag)
     if args.json:
         keys = ("frames", "mean_rms_deg", "per_joint_rms_deg", "heading_rms_deg",

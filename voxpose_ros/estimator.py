@@ -51,7 +51,10 @@ pipeline (median 26/29 ms against 24/28 ms, p99 worse; ``bench/bench_pipeline_li
 received.
 
 Accuracy for time: ``turns: 2`` or ``4`` predicts each frame from 2 or 4 quarter turns of it and
-averages them (``PoseEstimator.set_turns``; the bundled model's default is 1).
+averages them (``PoseEstimator.set_turns``; the bundled model's default is 1). The bundled
+model's second stage (``refine: auto``, :mod:`voxpose_core.refine`) corrects each pose from the
+grid along its estimated bones, twice: 7.37 -> 6.38 degrees on the test split for about 7 ms a
+frame; ``refine: never`` estimates with the first stage alone.
 
 Rigs with more cameras than the model's training rig (``recarve: auto``, the default): each grid
 is carved again through the model's reference rig before it is estimated
@@ -63,7 +66,7 @@ as carved, 2-5 % re-carved). The rig comes from ``rig_file`` or, when that is em
 latched ``/rig`` (as the carver's); until one is known grids are estimated as carved.
 ``always`` and ``never`` force it.
 
-Parameters: ``model``, ``queue_depth``, ``recarve``, ``reliability``, ``rig_file``,
+Parameters: ``model``, ``queue_depth``, ``recarve``, ``refine``, ``reliability``, ``rig_file``,
 ``status_period``, ``summary_period``, ``threads``, ``turns``. See ``config/estimator.yaml``.
 """
 
@@ -96,6 +99,7 @@ DEFAULTS = {
     "model": "",
     "queue_depth": 32,
     "recarve": "auto",
+    "refine": "auto",
     "reliability": "reliable",
     "rig_file": "",
     "status_period": 1.0,
@@ -109,6 +113,8 @@ DESCRIPTIONS = {
                    "newest is always kept (1: only the newest frame waits)",
     "recarve": "carve each grid again through the model's training rig: auto (when the rig "
                "has more cameras than that rig), always or never",
+    "refine": "correct each pose from the hull along its estimated bones (the model's second "
+              "stage): auto (when the model has one) or never",
     "reliability": "subscription reliability: reliable or best_effort",
     "rig_file": "the voxpose-rig/1 file of the cameras the grids were carved from (for "
                 "recarve); empty: the latched /rig",
@@ -147,6 +153,10 @@ class Estimator(Node):
             self._est.set_recarve(p["recarve"])
         except ValueError as e:
             raise runtime.ParameterError(f"parameter 'recarve': {e}") from None
+        if p["refine"] not in names.REFINE_POLICIES:
+            raise runtime.ParameterError(f"parameter 'refine' must be one of "
+                                         f"{', '.join(names.REFINE_POLICIES)}, got {p['refine']!r}")
+        self._est.set_refine(p["refine"] != "never")
         self.rig, self._recarver = None, None
         if p["rig_file"]:
             from voxpose_core.errors import VoxposeError
@@ -297,7 +307,7 @@ class Estimator(Node):
             pending = len(self._mailbox) + int(self._busy)
         return {"node": self.get_name(), "uptime_s": round(time.monotonic() - self._started, 1),
                 "model": self.model_path, "ready": self.ready, "received": self.received,
-                "recarve": self._recarver is not None,
+                "recarve": self._recarver is not None, "refine": self._est.refine,
                 "published": self.published, "skipped": self.skipped, "bad": self.bad,
                 "pending": pending, "predict_ms": self._predict_ms.summary(),
                 "predict_cpu_ms": self._predict_cpu_ms.summary(),
