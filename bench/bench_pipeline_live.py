@@ -47,7 +47,8 @@ def bench(args) -> int:
     procs = start_pipeline(status, rig_file, env, tmp, args.queue_depth, "bench_pipeline_live",
                            carver={"carve_on_arrival": not args.carve_whole},
                            estimator={"threads": args.threads, "rig_file": rig_file,
-                                      "recarve": args.recarve, **model},
+                                      "recarve": args.recarve, "refine": args.refine,
+                                      **model},
                            cpus=pinning(args.pin))
     if procs is None:
         close()
@@ -92,7 +93,7 @@ def bench(args) -> int:
     if len(steady):
         print(f"  after {args.warmup:g} s of warm-up: median {np.median(steady):.0f} ms, p99 "
               f"{np.percentile(steady, 99):.0f} ms")
-    print(f"  estimator status (threads {args.threads}, recarve {e.get('recarve')}): estimate {e.get('predict_ms')} ms (thread CPU {e.get('predict_cpu_ms')}), capture -> publish "
+    print(f"  estimator status (threads {args.threads}, recarve {e.get('recarve')}, refine {e.get('refine')}): estimate {e.get('predict_ms')} ms (thread CPU {e.get('predict_cpu_ms')}), capture -> publish "
           f"{e.get('latency_ms')} ms, capture -> grid received {e.get('arrival_ms')} ms")
     print(f"  carver status (carve_on_arrival {not args.carve_whole}): carve {c.get('carve_ms')} "
           f"ms, of which left when the frame completed {c.get('finish_ms')} ms, capture -> publish "
@@ -119,11 +120,13 @@ def main(argv=None) -> int:
                     "its default)")
     ap.add_argument("--carve-whole", action="store_true", help="the carver's "
                     "carve_on_arrival off: each frame carved once complete")
-    from voxpose_core.names import RECARVE_POLICIES
+    from voxpose_core.names import RECARVE_POLICIES, REFINE_POLICIES
 
     ap.add_argument("--recarve", default=DEFAULTS["recarve"],
                     choices=RECARVE_POLICIES, help="the estimator's recarve (the "
                     "estimator gets the bag's rig as rig_file too)")
+    ap.add_argument("--refine", default=DEFAULTS["refine"], choices=REFINE_POLICIES,
+                    help="the estimator's refine (never: the model's first stage alone)")
     ap.add_argument("--model", default=None, help="the estimator's model file (default: the "
                     "bundled one; voxpose_core/data/models/accurate.npz: the slower, more accurate one)")
     ap.add_argument("--pin", action="store_true", help="the estimator alone on the last CPU, "

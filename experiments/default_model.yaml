@@ -23,3 +23,17 @@ occupancy: 2.0
 occupancy_components: 128
 n_latent: 5
 n_basis: 150
+# Eleventh session: the second stage (voxpose_core/refine.py): the hull sampled along the first
+# stage's estimated bones -> the pose's correction, an MVRVM on 128 directions of 2,700 signed
+# distances, trained on every frame at the first stage's estimate and at 3 perturbations of its
+# truth (8 degrees per angle, 3 cm), applied twice (the second time from the hull at the pose
+# the first correction gave: chosen on perturbed frames of held-out training trials, 7.96
+# degrees uncorrected, 6.68, 6.15, 6.23 after 1, 2, 3). See docs/RESULTS.md (Refinement).
+refine: true
+refine_components: 128
+refine_width: 0.5
+refine_candidates: 3000
+refine_perturbations: 3
+refine_perturbation_deg: 8.0
+refine_perturbation_m: 0.03
+refine_iterations: 2
