@@ -146,7 +146,8 @@ def test_demo_end_to_end(bag, tmp_path):
 
     est = PoseEstimator.load()
     for s, grid in BagReader(out).voxel_grids(names.VOXELS_TOPIC):
-        np.testing.assert_allclose(angles[s], est.predict(grid)[0], rtol=0, atol=1e-6)
+        # 1e-5 rad: the float32 relevance-vector products round with the BLAS thread count
+        np.testing.assert_allclose(angles[s], est.predict(grid)[0], rtol=0, atol=1e-5)
 
 
 @pytest.mark.parametrize("what", ["bag", "model"])

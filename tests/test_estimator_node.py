@@ -134,6 +134,12 @@ def stamp_of(msg) -> int:
     return stamp_ns(msg.header.stamp)
 
 
+# The node and the offline estimate agree to this (radians; metres for the joints): the
+# MVRVMs' float32 relevance-vector products round with the BLAS thread count (1.5e-6 rad seen
+# between 1 and 2 threads), and the second stage carries that through its KD-tree distances.
+ATOL = 1e-5
+
+
 # ---------------------------------------------------------------------- tests
 def test_every_grid_one_joint_state_equal_to_offline(voxel_bag, offline, probe, tmp_path):
     from voxpose_ros.convert import pose_array_to_points
@@ -155,13 +161,13 @@ def test_every_grid_one_joint_state_equal_to_offline(voxel_bag, offline, probe, 
     assert sorted(stamp_of(m) for m in ja) == sorted(offline)
     for m in js:
         assert list(m.name) == list(names.ANGLE_NAMES)
-        np.testing.assert_allclose(m.position, offline[stamp_of(m)][0], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(m.position, offline[stamp_of(m)][0], rtol=0, atol=ATOL)
     for m in ja:
         assert m.header.frame_id == names.WORLD_FRAME
         assert all((p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
                    == (0, 0, 0, 1) for p in m.poses)
         np.testing.assert_allclose(pose_array_to_points(m, names.JOINTS_TOPIC, 14),
-                                   offline[stamp_of(m)][1], rtol=0, atol=1e-6)
+                                   offline[stamp_of(m)][1], rtol=0, atol=ATOL)
     assert status["skipped"] == 0 and status["bad"] == 0
     assert status["refine"] is True  # the bundled default's second stage, as offline
     assert f"received {N_FRAMES} grids, published {N_FRAMES}, skipped 0" in log
@@ -192,7 +198,7 @@ def test_a_rig_with_more_cameras_is_recarved(voxel_bag, grids, probe, tmp_path):
     assert status["recarve"] is True
     assert "re-carving every grid through the model's 6-camera training rig" in log
     for m in js:
-        np.testing.assert_allclose(m.position, expected[stamp_of(m)], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(m.position, expected[stamp_of(m)], rtol=0, atol=ATOL)
     # and the re-carve did change the estimate (a 6-camera hull re-carved gains a little)
     assert max(np.abs(expected[s] - plain[s]).max() for s in expected) > 1e-4
 
@@ -268,7 +274,7 @@ def test_bad_grids_logged_node_keeps_running(grids, offline, probe, tmp_path):
     finally:
         log = stop(est, tmp_path)
     assert [stamp_of(m) for m in js] == [s1]
-    np.testing.assert_allclose(js[0].position, offline[s1][0], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(js[0].position, offline[s1][0], rtol=0, atol=ATOL)
     for _, field in bad:
         assert f"/voxels: {field}" in log, field
     assert "Traceback" not in log
@@ -307,7 +313,7 @@ def test_overload_keeps_the_newest_and_counts_skipped(grids, offline, probe, tmp
     cpu, wall = s["predict_cpu_ms"], s["predict_ms"]
     assert 0 < cpu["median"] <= wall["median"] * 1.01 + 0.05, (cpu, wall)
     for m in js:
-        np.testing.assert_allclose(m.position, offline[stamp_of(m)][0], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(m.position, offline[stamp_of(m)][0], rtol=0, atol=ATOL)
 
 
 @pytest.mark.parametrize("content, problem", [(None, "no such model file"),

@@ -250,7 +250,7 @@ def test_turns_batch_path_equals_the_single_frame_path(bags, turns):
     for g, a, j in zip(grids, a_batch, j_batch):
         a1, j1 = est.predict(g)  # 1e-5 rad: float32 relevance-vector products, GEMV / GEMM
         np.testing.assert_allclose(a1, a, rtol=0, atol=1e-5)
-        np.testing.assert_allclose(j1, j, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(j1, j, rtol=0, atol=1e-5)  # metres
     one = PoseEstimator.load()
     a0, _ = one.predict_observations(observe_bag(bags["t"], one.config).observations)
     assert 0 < np.abs(np.angle(np.exp(1j * (a_batch - a0)))).max() < 1.0  # a change, not chaos
