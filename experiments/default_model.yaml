@@ -26,9 +26,10 @@ n_basis: 150
 # Eleventh session: the second stage (voxpose_core/refine.py): the hull sampled along the first
 # stage's estimated bones -> the pose's correction, an MVRVM on 128 directions of 2,700 signed
 # distances, trained on every frame at the first stage's estimate and at 3 perturbations of its
-# truth (8 degrees per angle, 3 cm), applied twice (the second time from the hull at the pose
-# the first correction gave: chosen on perturbed frames of held-out training trials, 7.96
-# degrees uncorrected, 6.68, 6.15, 6.23 after 1, 2, 3). See docs/RESULTS.md (Refinement).
+# truth (8 degrees per angle, 3 cm); in that session applied twice (the second time from the
+# hull at the pose the first correction gave: chosen on perturbed frames of held-out training
+# trials, 7.96 degrees uncorrected, 6.68, 6.15, 6.23 after 1, 2, 3). See docs/RESULTS.md
+# (Refinement).
 refine: true
 refine_components: 128
 refine_width: 0.5
@@ -36,4 +37,12 @@ refine_candidates: 3000
 refine_perturbations: 3
 refine_perturbation_deg: 8.0
 refine_perturbation_m: 0.03
-refine_iterations: 2
+# Twelfth session: the refiner learns from the first stage's errors on trials it has not seen:
+# every training trial's frames estimated by a first stage fitted without a quarter of the
+# trials (4 folds by trial, at the chosen width), not by the model's own in-sample estimates
+# (3.7 degrees in-sample against 7-8 on unseen trials), and it is applied once. Chosen on
+# held-out trials (fold 4: the refiner trained on the other three folds' frames, scored from
+# the first stage fitted without them, 8.03 degrees): in-sample-trained 7.40 / 7.48 after 1 / 2
+# corrections, cross-fitted 7.33 / 7.74. See docs/RESULTS.md (Refinement).
+refine_folds: 4
+refine_iterations: 1

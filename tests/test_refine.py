@@ -226,3 +226,44 @@ def test_evaluate_command_refines_unless_told_never(refined_model, bags, capsys)
     a, _ = est.set_refine(False).predict_observations(b.observations)
     assert out["never"]["mean_rms_deg"] == pytest.approx(mean_rms_deg(a, b.gt_angles), abs=1e-9)
     assert out["auto"]["mean_rms_deg"] != out["never"]["mean_rms_deg"]
+
+
+def test_cross_fitted_first_stage_estimates_never_see_their_own_trial(refined_model, bags):
+    """``refine_folds``: each training trial's frames are estimated by a regressor fitted
+    without it. Changing a trial's own targets leaves its estimates exactly as they were, the
+    other trial's move; and the estimates err more than the model's in-sample ones, as on
+    frames it has not seen (what the refiner meets at test time)."""
+    from voxpose_core.errors import VoxposeError
+
+    est, _ = refined_model
+    obs, A, R, G = [], [], [], []
+    for g, name in enumerate(("a", "b")):
+        b = observe_bag(bags[name], est.config)
+        obs += b.observations
+        A.append(b.gt_angles)
+        R.append(b.gt_joints[:, 0])
+        G.append(np.full(len(b.observations), g))
+    A, R, G = np.concatenate(A), np.concatenate(R), np.concatenate(G)
+    X = est.feature_vectors(obs)
+    Y = est._targets(A, obs, R)
+    est.config.refine_folds = 2
+    try:
+        quiet = lambda *a: None
+        a1, r1, s1 = est._first_stage_estimates(X, Y, obs, A, G, quiet)
+        Y2 = Y.copy()
+        Y2[G == 0] += np.random.default_rng(4).normal(0, 1.0, Y2[G == 0].shape)
+        a2, r2, s2 = est._first_stage_estimates(X, Y2, obs, A, G, quiet)
+        with pytest.raises(VoxposeError, match="refine_folds 3: only 2 training trials"):
+            est.config.refine_folds = 3
+            est._first_stage_estimates(X, Y, obs, A, G, quiet)
+    finally:
+        est.config.refine_folds = 0
+    np.testing.assert_array_equal(a2[G == 0], a1[G == 0])
+    np.testing.assert_array_equal(r2[G == 0], r1[G == 0])
+    assert not np.allclose(a2[G == 1], a1[G == 1])
+    np.testing.assert_array_equal(s1, est._pose_of(X[None], obs)[2])  # heights: the grids'
+    inside, _, _ = est._pose_of(X[None], obs)
+    assert mean_rms_deg(a1, A) > 1.2 * mean_rms_deg(inside, A), (mean_rms_deg(a1, A),
+                                                                 mean_rms_deg(inside, A))
+    with pytest.raises(VoxposeError, match="refine_folds 0 or at least 2"):
+        EstimatorConfig.from_dict({"refine_folds": 1})

@@ -77,6 +77,9 @@ class EstimatorConfig:
     refine_perturbation_m: float = 0.03   # and this many metres on the root
     refine_iterations: int = 1       # corrections applied in turn, each from the hull at the
                                      # pose the one before gave
+    refine_folds: int = 0            # the first stage's estimates it is trained at: 0 in-sample
+                                     # (the model's own), k >= 2 cross-fitted, each trial's
+                                     # frames by a regressor fitted without k-th of the trials
 
     @classmethod
     def from_dict(cls, d: dict, source="config") -> "EstimatorConfig":
@@ -109,10 +112,11 @@ class EstimatorConfig:
                 int(self.refine_candidates) < 1 or int(self.refine_perturbations) < 0 or \
                 int(self.refine_iterations) < 1 or \
                 not float(self.refine_perturbation_deg) >= 0 or \
-                not float(self.refine_perturbation_m) >= 0:
+                not float(self.refine_perturbation_m) >= 0 or \
+                int(self.refine_folds) < 0 or int(self.refine_folds) == 1:
             raise VoxposeError(f"{source}: refine_components, refine_width, "
                                "refine_candidates and refine_iterations must be positive, "
-                               "the perturbations >= 0")
+                               "the perturbations >= 0, refine_folds 0 or at least 2")
         if float(self.moments) > 0 and self.features != "mppca":
             raise VoxposeError(f"{source}: moments are MPPCA statistics: they need "
                                f"features 'mppca', not {self.features!r}")
@@ -593,12 +597,46 @@ class PoseEstimator:
             f"({100 * self.regressor_.n_relevance_ / len(keep):.0f} %), width {self.width_:.4g}; "
             f"total {time.perf_counter() - t0:.0f} s")
         if c.refine:
-            self._fit_refiner(X, observations, angles, np.asarray(root_positions), log)
+            self._fit_refiner(X, Y, observations, angles, np.asarray(root_positions),
+                              groups, log)
         return self
 
-    def _fit_refiner(self, X, observations, angles, roots, log):
+    def _first_stage_estimates(self, X, Y, observations, angles, groups, log):
+        """The first stage's angles, roots and heights of the training frames: its own
+        (in-sample) or, with ``refine_folds`` k, each trial's from a regressor fitted at the
+        chosen width without the k-th of the trials it is in (trials by ``groups``, in turn),
+        so that the refiner learns the first stage's errors on trials it has not seen."""
+        k = int(self.config.refine_folds)
+        if k == 0:
+            return self._pose_of(X[None], observations)
+        trials = np.unique(groups)
+        if len(trials) < k:
+            raise VoxposeError(f"refine_folds {k}: only {len(trials)} training trials")
+        fold = np.searchsorted(trials, groups) % k
+        est_a, est_r = np.empty((len(X), 42)), np.empty((len(X), 3))
+        scale = np.empty(len(X))
+        full = self.regressor_
+        try:
+            for f in range(k):
+                out = np.flatnonzero(fold == f)
+                keep = _cap(np.flatnonzero(fold != f), self.config.max_train_frames, None)
+                t0 = time.perf_counter()
+                self.regressor_ = self._new_regressor(self.width_).fit(X[keep], Y[keep])
+                est_a[out], est_r[out], scale[out] = self._pose_of(
+                    X[None, out], [observations[i] for i in out])
+                err = np.degrees(np.sqrt(np.mean(
+                    np.angle(np.exp(1j * (est_a[out] - angles[out]))) ** 2)))
+                log(f"  refine: fold {f + 1}/{k}: {len(out)} frames estimated by "
+                    f"{self.regressor_.n_relevance_} relevance vectors of {len(keep)} "
+                    f"(RMS {err:.2f} deg), {time.perf_counter() - t0:.0f} s")
+        finally:
+            self.regressor_ = full
+        return est_a, est_r, scale
+
+    def _fit_refiner(self, X, Y, observations, angles, roots, groups, log):
         """The second stage (module ``refine``): trained on every frame's hull at the first
-        stage's estimate of it and at ``refine_perturbations`` perturbations of its truth."""
+        stage's estimate of it (:meth:`_first_stage_estimates`) and at
+        ``refine_perturbations`` perturbations of its truth."""
         from .refine import PoseRefiner, refinement_pairs
 
         c = self.config
@@ -607,7 +645,7 @@ class PoseEstimator:
             raise VoxposeError("refine: the training frames carry no hulls "
                                "(observe_bag(..., hulls=True))")
         t0 = time.perf_counter()
-        est_a, est_r, scale = self._pose_of(X[None], observations)
+        est_a, est_r, scale = self._first_stage_estimates(X, Y, observations, angles, groups, log)
         from .synth import _progress
 
         bar = _progress(len(hulls), "refine: hull features", True)
