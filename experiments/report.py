@@ -384,9 +384,10 @@ def write_report(R, md_path, fig_dir):
     w(f"| **total** | **{tot:.2f}** ({1e3 / tot:.0f} frames/s) |")
     w("")
     w("Training time per stage: the bundled model (full scale, `make model`): docs/RESULTS.md (measured "
-      "when it was trained: 1,299 s wall, of which carving + describing 24,952 frames 279 s, MPPCA, the "
-      "moments and the occupancy histogram 121 s, pose PCA + MVRVM with the width search 899 s). The "
-      "reduced models of this run: see "
+      "when it was trained, twelfth session: 2,515 s wall, of which carving + describing 24,952 frames "
+      "259 s, MPPCA, the moments and the occupancy histogram 116 s, pose PCA + MVRVM with the width "
+      "search 891 s, the second stage's 4 cross-fitted first stages 820 s, its hull features 291 s and "
+      "its MVRVM 137 s). The reduced models of this run: see "
       "Table 1's training cost line. MVRVM fit time against training-set size (reduced MPPCA features, "
       "fixed width):")
     w("")
