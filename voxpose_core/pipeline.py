@@ -79,7 +79,7 @@ class EstimatorConfig:
                                      # pose the one before gave
     refine_folds: int = 0            # the first stage's estimates it is trained at: 0 in-sample
                                      # (the model's own), k >= 2 cross-fitted, each trial's
-                                     # frames by a regressor fitted without k-th of the trials
+                                     # frames by a regressor fitted without a k-th of the trials
 
     @classmethod
     def from_dict(cls, d: dict, source="config") -> "EstimatorConfig":
@@ -615,22 +615,18 @@ class PoseEstimator:
         fold = np.searchsorted(trials, groups) % k
         est_a, est_r = np.empty((len(X), 42)), np.empty((len(X), 3))
         scale = np.empty(len(X))
-        full = self.regressor_
-        try:
-            for f in range(k):
-                out = np.flatnonzero(fold == f)
-                keep = _cap(np.flatnonzero(fold != f), self.config.max_train_frames, None)
-                t0 = time.perf_counter()
-                self.regressor_ = self._new_regressor(self.width_).fit(X[keep], Y[keep])
-                est_a[out], est_r[out], scale[out] = self._pose_of(
-                    X[None, out], [observations[i] for i in out])
-                err = np.degrees(np.sqrt(np.mean(
-                    np.angle(np.exp(1j * (est_a[out] - angles[out]))) ** 2)))
-                log(f"  refine: fold {f + 1}/{k}: {len(out)} frames estimated by "
-                    f"{self.regressor_.n_relevance_} relevance vectors of {len(keep)} "
-                    f"(RMS {err:.2f} deg), {time.perf_counter() - t0:.0f} s")
-        finally:
-            self.regressor_ = full
+        for f in range(k):
+            out = np.flatnonzero(fold == f)
+            keep = _cap(np.flatnonzero(fold != f), self.config.max_train_frames, None)
+            t0 = time.perf_counter()
+            m = self._new_regressor(self.width_).fit(X[keep], Y[keep])
+            est_a[out], est_r[out], scale[out] = self._pose_of(
+                X[None, out], [observations[i] for i in out], regressor=m)
+            err = np.degrees(np.sqrt(np.mean(
+                np.angle(np.exp(1j * (est_a[out] - angles[out]))) ** 2)))
+            log(f"  refine: fold {f + 1}/{k}: {len(out)} frames estimated by "
+                f"{m.n_relevance_} relevance vectors of {len(keep)} "
+                f"(RMS {err:.2f} deg), {time.perf_counter() - t0:.0f} s")
         return est_a, est_r, scale
 
     def _fit_refiner(self, X, Y, observations, angles, roots, groups, log):
@@ -782,12 +778,14 @@ class PoseEstimator:
             angles, root = self._refined(angles, root, scale, hulls)
         return angles, root, scale
 
-    def _pose_of(self, X, observations):
+    def _pose_of(self, X, observations, regressor=None):
         """Feature vectors ``X`` (H, N, K) of the ``TURNS[H]`` hypotheses of N observations ->
-        angles (N, 42), roots (N, 3), skeleton heights (N,): regressed, decoded, each hypothesis
-        turned back by -k quarter turns (heading, root offset), averaged (circular mean)."""
+        angles (N, 42), roots (N, 3), skeleton heights (N,): regressed (by ``regressor``, the
+        model's own by default), decoded, each hypothesis turned back by -k quarter turns
+        (heading, root offset), averaged (circular mean)."""
         H, N = X.shape[:2]
-        Y = self.regressor_.predict(X.reshape(H * N, -1)).reshape(H, N, -1)
+        R = self.regressor_ if regressor is None else regressor
+        Y = R.predict(X.reshape(H * N, -1)).reshape(H, N, -1)
         M = self.pose_pca_.n_components_
         angles = self.pose_pca_.inverse_transform(Y[:, :, :M].reshape(-1, M)).reshape(H, N, -1)
         offsets = Y[:, :, M:M + 3].copy()
