@@ -12,11 +12,11 @@ estimator:
     queue_depth: 32         # grids waiting; when full the oldest is skipped (counted): absorbs
                             # the carver's start-up burst (0.3-0.6 s measured) without a loss
     recarve: auto           # auto: grids of a rig with more cameras than the model's training
-                            # rig are carved again through that rig (8 cameras: +23 % -> +2-5 %
+                            # rig are carved again through that rig (8 cameras: +16 % -> +7-9 %
                             # error against the training rig; 2-4 ms a frame); always; never
     refine: auto            # auto: the model's second stage corrects each pose from the hull
                             # along its estimated bones (the bundled default has one: 7.37 ->
-                            # 6.38 deg, +6.8 ms a frame; docs/RESULTS.md, Refinement); never:
+                            # 6.25 deg, +5 ms a frame; docs/RESULTS.md, Refinement); never:
                             # the first stage alone
     reliability: reliable   # or best_effort, for a best-effort carver
     rig_file: ""            # the rig the grids come from (for recarve); empty: the latched /rig
