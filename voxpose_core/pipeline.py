@@ -622,11 +622,12 @@ class PoseEstimator:
             m = self._new_regressor(self.width_).fit(X[keep], Y[keep])
             est_a[out], est_r[out], scale[out] = self._pose_of(
                 X[None, out], [observations[i] for i in out], regressor=m)
-            err = np.degrees(np.sqrt(np.mean(
-                np.angle(np.exp(1j * (est_a[out] - angles[out]))) ** 2)))
+            from .metrics import mean_rms_deg
+
             log(f"  refine: fold {f + 1}/{k}: {len(out)} frames estimated by "
-                f"{m.n_relevance_} relevance vectors of {len(keep)} "
-                f"(RMS {err:.2f} deg), {time.perf_counter() - t0:.0f} s")
+                f"{m.n_relevance_} relevance vectors of {len(keep)} (mean RMS "
+                f"{mean_rms_deg(est_a[out], angles[out]):.2f} deg), "
+                f"{time.perf_counter() - t0:.0f} s")
         return est_a, est_r, scale
 
     def _fit_refiner(self, X, Y, observations, angles, roots, groups, log):
@@ -636,10 +637,7 @@ class PoseEstimator:
         from .refine import PoseRefiner, refinement_pairs
 
         c = self.config
-        hulls = [o.hull for o in observations]
-        if any(h is None for h in hulls):
-            raise VoxposeError("refine: the training frames carry no hulls "
-                               "(observe_bag(..., hulls=True))")
+        hulls = _hulls_of(observations, "the training frames")
         t0 = time.perf_counter()
         est_a, est_r, scale = self._first_stage_estimates(X, Y, observations, angles, groups, log)
         from .synth import _progress
@@ -769,13 +767,15 @@ class PoseEstimator:
             k = TURNS[n_turned + 1][j + 1]
             X.append(self._features(desc, idx, len(observations),
                                     occupancy=self._occupancies(observations, k)))
-        angles, root, scale = self._pose_of(np.stack(X), observations)
+        return self._both_stages(np.stack(X), observations,
+                                 lambda: _hulls_of(observations, "the observations"))
+
+    def _both_stages(self, X, observations, hulls):
+        """:meth:`_pose_of`, then the refiner's corrections when it is on (:attr:`refine`),
+        from the frames' hulls: ``hulls()`` gives them (grids or CompactHulls)."""
+        angles, root, scale = self._pose_of(X, observations)
         if self.refine:
-            hulls = [o.hull for o in observations]
-            if any(h is None for h in hulls):
-                raise VoxposeError("refine: observations without hulls "
-                                   "(observe_bag(..., hulls=True))")
-            angles, root = self._refined(angles, root, scale, hulls)
+            angles, root = self._refined(angles, root, scale, hulls())
         return angles, root, scale
 
     def _pose_of(self, X, observations, regressor=None):
@@ -818,9 +818,7 @@ class PoseEstimator:
 
             ref = {"method": "reference"} if isinstance(self.features_, MPPCA) else {}
             X = self._features(desc, idx, 1, occupancy=self._occupancies(obs), **ref)
-            angles, root, scale = self._pose_of(X[None], obs)
-            if self.refine:
-                angles, root = self._refined(angles, root, scale, [grid])
+            angles, root, scale = self._both_stages(X[None], obs, lambda: [grid])
             joints = self.joint_positions(angles, root, scale, method="reference")
             return angles[0], joints[0]
         angles, root, scale = self.predict_angles(grid)
@@ -834,9 +832,7 @@ class PoseEstimator:
         obs = self.describer(grid, turns=self.turns)
         X = np.stack([self._frame_features(d, self._occupancies([obs], k))  # one per hypothesis
                       for d, k in zip((obs.descriptors,) + obs.turned, TURNS[self.turns])])
-        angles, root, scale = self._pose_of(X[:, None], [obs])
-        if self.refine:
-            angles, root = self._refined(angles, root, scale, [grid])
+        angles, root, scale = self._both_stages(X[:, None], [obs], lambda: [grid])
         return angles[0], root[0], scale[0]
 
     def joint_positions(self, angles, root, heights, method: str = "fast"):
@@ -1161,6 +1157,15 @@ class _JointChain:
         pos, _ = self.transforms_bvh(angles, root, heights)
         out = np.stack([pos[j] for j in self.outputs], axis=1)  # (F, 14, 3) BVH axes
         return bvh_to_world_points(out) * (heights / self.unit)[:, None, None]
+
+
+def _hulls_of(observations, what: str) -> list:
+    """The observations' hulls (``FrameObservation.hull``), for the refiner; a VoxposeError
+    naming ``what`` when any is missing."""
+    hulls = [o.hull for o in observations]
+    if any(h is None for h in hulls):
+        raise VoxposeError(f"refine: {what} carry no hulls (observe_bag(..., hulls=True))")
+    return hulls
 
 
 def _cap(indices, n, rng):
